@@ -32,3 +32,8 @@ target_link_libraries(carmd_e2e_tests PRIVATE carmd_core carmd_sim nlohmann_json
 target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 add_dependencies(carmd_e2e_tests carmd)
 gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
+
+# Driver test areas under construction (folded in here once done).
+foreach(area hid angulation v4l2)
+  include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
+endforeach()
