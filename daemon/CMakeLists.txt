@@ -9,6 +9,7 @@ add_library(carmd_daemon
   recorder.cpp
   pipeline.cpp
   commands.cpp
+  register.cpp
 )
 target_include_directories(carmd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_daemon

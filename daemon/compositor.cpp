@@ -2,25 +2,11 @@
 
 #include <nlohmann/json.hpp>
 
+#include "daemon/json_eigen.hpp"
+
 namespace carmd {
-namespace {
 
 using nlohmann::json;
-
-json toJson(const Eigen::Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); }
-
-template <int R, int C>
-json rowMajor(const Eigen::Matrix<double, R, C>& m) {
-  json rows = json::array();
-  for (int r = 0; r < R; ++r) {
-    json row = json::array();
-    for (int c = 0; c < C; ++c) row.push_back(m(r, c));
-    rows.push_back(row);
-  }
-  return rows;
-}
-
-}  // namespace
 
 MirrorState mirrorStateFrom(const Config& c) {
   MirrorState s;

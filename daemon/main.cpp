@@ -12,6 +12,7 @@
 #include "daemon/config.hpp"
 #include "daemon/pipeline.hpp"
 #include "daemon/recorder.hpp"
+#include "daemon/register.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
 #include "render/volume_io.hpp"
@@ -119,6 +120,18 @@ int main(int argc, char** argv) {
   xa_info_cmd->add_option("file", xa_path, "DICOM XA file")->required();
   xa_info_cmd->add_flag("--frames-only", xa_frames_only, "Decode frames and timing without requiring geometry");
 
+  // carmd register
+  RegisterOptions reg;
+  bool reg_json = false;
+  auto* reg_cmd = app.add_subcommand("register", "Register the vessel model to recorded XA views (jointly when several)");
+  reg_cmd->add_option("--model", reg.model_path, "Centerlines: .vtk, .vtp or carmd .json")->required()->check(CLI::ExistingFile);
+  reg_cmd->add_option("--dicom", reg.dicom_paths, "DICOM XA file(s) of the same static scene")->required()->check(CLI::ExistingFile);
+  reg_cmd->add_option("--frame", reg.frame, "Frame index in every file (default: each run's middle frame)");
+  reg_cmd->add_option("--pose", reg.pose_path, "Apply this pose (JSON with \"pose\": 4x4) without refining")
+      ->check(CLI::ExistingFile);
+  reg_cmd->add_option("--start", reg.start, "auto (machine, else global search) | machine | search");
+  reg_cmd->add_flag("--json", reg_json, "JSON report on stdout (default: text)");
+
   // carmd geometry
   GeometryFlags geo;
   auto* geo_cmd = app.add_subcommand("geometry", "Print the C-arm view (source, detector frame, P) for an angulation");
@@ -158,6 +171,11 @@ int main(int argc, char** argv) {
     if (*render_cmd) return commandRender(render);
     if (*xa_info_cmd) return commandXaInfo(xa_path, xa_frames_only);
     if (*geo_cmd) return commandGeometry(geo);
+    if (*reg_cmd) {
+      const nlohmann::json report = registerXa(reg);
+      std::cout << (reg_json ? report.dump(2) + "\n" : registerReportText(report));
+      return report["status"] == "failed" ? 1 : 0;
+    }
     if (*export_cmd) return commandSimExport(exp);
   } catch (const ConfigError& e) {
     std::cerr << "carmd: config: " << e.what() << "\n";

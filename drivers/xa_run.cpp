@@ -560,8 +560,8 @@ void noteTable(const GeTablePosition& t, std::vector<std::string>& notes) {
   }
   notes.push_back("GE table vertical/longitudinal/lateral " + num(t.vertical_mm) + "/" + num(t.longitudinal_mm) + "/" +
                   num(t.lateral_mm) +
-                  " mm (DLX_SERIE_01 0019,xx21..23) kept in ge_table; their axis directions and "
-                  "zero are not documented, so table_mm = 0");
+                  " mm (DLX_SERIE_01 0019,xx21..23) kept in ge_table; their zero is not documented, so "
+                  "table_mm = 0 here and geTableDisplacementLps gives the moves between runs");
 }
 
 // The field a GeometryError starts with ("sid_mm = 700: ...") -> the DICOM attribute it came from.
@@ -630,6 +630,12 @@ void setSpacing(XaRun& run, const Spacing& s) {
 }
 
 }  // namespace
+
+Eigen::Vector3d geTableDisplacementLps(const GeTablePosition& run, const GeTablePosition& reference) {
+  if (!run.present || !reference.present) return Eigen::Vector3d::Zero();
+  return {run.lateral_mm - reference.lateral_mm, run.vertical_mm - reference.vertical_mm,
+          run.longitudinal_mm - reference.longitudinal_mm};
+}
 
 bool XaShutter::contains(double col, double row) const {
   if (has(Rectangular) && (col < left - 0.5 || col > right + 0.5 || row < top - 0.5 || row > bottom + 0.5))

@@ -52,6 +52,15 @@ struct GeTablePosition {
   double lateral_mm = 0.0;
 };
 
+// The table's displacement (patient LPS, mm, carmd's Angulation::table_mm) of a run
+// relative to a reference run of the same study, from GE's raw table positions:
+// LPS x = lateral, y = vertical, z = longitudinal differences, all with sign +1
+// (for a head-first supine patient). GE does not document these axes; the mapping
+// was pinned on the shared GE phantom (docs/registration.md): a joint fit of IM1,
+// IM2 and IM5 (which differ in the vertical alone) picks +vertical, and IM8 (moved
+// on all three axes) fits only with this mapping. Zero when either run lacks them.
+Eigen::Vector3d geTableDisplacementLps(const GeTablePosition& run, const GeTablePosition& reference);
+
 struct XaRun {
   std::string path;
   std::vector<GreyImage> frames;         // stored values, bits = BitsStored (8..16)

@@ -4,6 +4,7 @@ add_library(carmd_registration
   vtk_centerlines.cpp
   vessel_features.cpp
   refine.cpp
+  global_search.cpp
 )
 target_link_libraries(carmd_registration PUBLIC carmd_core PRIVATE Ceres::ceres nlohmann_json::nlohmann_json ${OpenCV_LIBS}
                                          ZLIB::ZLIB EXPAT::EXPAT)

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <memory>
 #include <numbers>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -135,12 +136,18 @@ struct DepthPrior {
   double weight;
 };
 
-RegistrationRecord failed(const Eigen::Matrix4d& initial_pose, std::string reason) {
+RegistrationRecord failedRecord(const Eigen::Matrix4d& initial_pose, std::string reason) {
   RegistrationRecord rec;
   rec.status = RegistrationStatus::Failed;
   rec.pose = initial_pose;
   rec.reason = std::move(reason);
   return rec;
+}
+
+RefineResult failed(const Eigen::Matrix4d& initial_pose, std::string reason) {
+  RefineResult r;
+  r.record = failedRecord(initial_pose, std::move(reason));
+  return r;
 }
 
 bool allFinite(const VesselModel& model) {
@@ -173,21 +180,31 @@ double insideFraction(const std::vector<Eigen::Vector3d>& pts, const CarmView& v
   return static_cast<double>(inside) / static_cast<double>(pts.size());
 }
 
+std::string viewLabel(size_t i, size_t n) { return n > 1 ? "view " + std::to_string(i + 1) + ": " : std::string(); }
+
 // Why the inputs cannot be refined, or empty when they can.
-std::string inputProblem(const VesselModel& model, const CarmView& view, const FeatureMaps& maps,
-                         const Eigen::Matrix4d& pose, const RefineParams& params) {
+std::string inputProblem(const VesselModel& model, std::span<const RegistrationView> views, const Eigen::Matrix4d& pose,
+                         const RefineParams& params) {
   if (model.points.empty()) return "empty model";
+  if (views.empty()) return "no views";
   if (!pose.allFinite() || !allFinite(model)) return "NaN input: pose or model points not finite";
-  if (!view.P.allFinite()) return "NaN input: view geometry not finite";
-  if (maps.distance.empty() || maps.vessel_fraction < params.min_vessel_fraction) return "no vessels in frame";
-  if (maps.distance.size() != maps.scale.size() || maps.distance[0].cols != view.detector.width ||
-      maps.distance[0].rows != view.detector.height || maps.distance[0].type() != CV_64F)
-    return "feature maps do not match the detector";
-  const double inside = insideFraction(posedSample(model, pose, params.max_points), view, maps);
-  if (inside < params.min_inside_fraction) {
-    std::ostringstream os;
-    os << "model projects outside the image (" << std::lround(100 * inside) << " % of points inside)";
-    return os.str();
+  const std::vector<Eigen::Vector3d> pts = posedSample(model, pose, params.max_points);
+  for (size_t i = 0; i < views.size(); ++i) {
+    const CarmView& view = views[i].view;
+    const FeatureMaps& maps = views[i].maps;
+    const std::string label = viewLabel(i, views.size());
+    if (!view.P.allFinite()) return label + "NaN input: view geometry not finite";
+    if (maps.distance.empty() || maps.vessel_fraction < params.min_vessel_fraction) return label + "no vessels in frame";
+    if (maps.distance.size() != maps.scale.size() || maps.distance[0].cols != view.detector.width ||
+        maps.distance[0].rows != view.detector.height || maps.distance[0].type() != CV_64F)
+      return label + "feature maps do not match the detector";
+    if (maps.distance.size() != views[0].maps.distance.size()) return label + "pyramid depth differs from view 1";
+    const double inside = insideFraction(pts, view, maps);
+    if (inside < params.min_inside_fraction) {
+      std::ostringstream os;
+      os << label << "model projects outside the image (" << std::lround(100 * inside) << " % of points inside)";
+      return os.str();
+    }
   }
   return {};
 }
@@ -199,70 +216,107 @@ Eigen::Vector3d corrected(const Eigen::Vector3d& p, const Eigen::Vector3d& centr
   return {y[0], y[1], y[2]};
 }
 
-// The points that currently project into the feature field; re-chosen per level.
+// The points that currently project into the view's feature field; re-chosen per level.
 std::vector<Eigen::Vector3d> pointsInField(const std::vector<Eigen::Vector3d>& pts, const Eigen::Vector3d& centre,
-                                           const CarmView& view, const FeatureMaps& maps, const double* angle_axis,
+                                           const RegistrationView& rv, const double* angle_axis,
                                            const double* translation) {
   std::vector<Eigen::Vector3d> out;
   for (const Eigen::Vector3d& p : pts)
-    if (inField(corrected(p, centre, angle_axis, translation), view, maps)) out.push_back(p);
+    if (inField(corrected(p, centre, angle_axis, translation), rv.view, rv.maps)) out.push_back(p);
   return out;
+}
+
+// The direction no view observes well, when the views are (nearly) parallel: the
+// mean beam. Empty when the views see the scene from different enough directions.
+std::optional<Eigen::Vector3d> poorlyObservedDepth(std::span<const RegistrationView> views, double parallel_deg) {
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const RegistrationView& v : views) mean += v.view.beam;
+  mean.normalize();
+  const double cos_limit = std::cos(parallel_deg * std::numbers::pi / 180.0);
+  for (const RegistrationView& a : views)
+    for (const RegistrationView& b : views)
+      if (std::abs(a.view.beam.dot(b.view.beam)) < cos_limit) return std::nullopt;
+  return mean;
 }
 
 struct LevelResult {
   bool usable = false;
   bool converged = false;
   int iterations = 0;
+  double cost = 0.0;
   std::string message;
 };
 
-LevelResult solveLevel(const std::vector<Eigen::Vector3d>& pts, const Eigen::Vector3d& centre, const CarmView& view,
-                       const PaddedMap& map, const RefineParams& params, bool translation_only, double* angle_axis,
-                       double* translation) {
+// One view's points and map at one level.
+struct LevelTerm {
+  const std::vector<Eigen::Vector3d>* points;
+  const CarmView* view;
+  const PaddedMap* map;
+};
+
+LevelResult solveLevel(const std::vector<LevelTerm>& terms, const Eigen::Vector3d& centre,
+                       const std::optional<Eigen::Vector3d>& depth_axis, const RefineParams& params,
+                       bool translation_only, double* angle_axis, double* translation) {
   ceres::Problem problem;
-  for (const Eigen::Vector3d& p : pts)
-    problem.AddResidualBlock(DistanceResidual::Create(p, centre, view.P, map),
-                             new ceres::CauchyLoss(params.loss_scale_px * map.scale), angle_axis, translation);
-  const double w = map.scale * std::sqrt(static_cast<double>(pts.size())) / params.depth_sigma_mm;
-  problem.AddResidualBlock(DepthPrior::Create(view.beam, w), nullptr, translation);
+  size_t n = 0;
+  const double scale = terms.front().map->scale;
+  for (const LevelTerm& term : terms) {
+    for (const Eigen::Vector3d& p : *term.points)
+      problem.AddResidualBlock(DistanceResidual::Create(p, centre, term.view->P, *term.map),
+                               new ceres::CauchyLoss(params.loss_scale_px * scale), angle_axis, translation);
+    n += term.points->size();
+  }
+  if (depth_axis) {
+    const double w = scale * std::sqrt(static_cast<double>(n)) / params.depth_sigma_mm;
+    problem.AddResidualBlock(DepthPrior::Create(*depth_axis, w), nullptr, translation);
+  }
   if (translation_only) problem.SetParameterBlockConstant(angle_axis);
 
   ceres::Solver::Options options;
   options.linear_solver_type = ceres::DENSE_QR;
   options.max_num_iterations = params.max_iterations_per_level;
   // Coarse levels only need to bring the pose into the fine level's basin.
-  if (map.scale < 1.0) options.function_tolerance = params.coarse_function_tolerance;
+  if (scale < 1.0) options.function_tolerance = params.coarse_function_tolerance;
   options.logging_type = ceres::SILENT;
   options.minimizer_progress_to_stdout = false;
   options.num_threads = 1;
   ceres::Solver::Summary summary;
   ceres::Solve(options, &problem, &summary);
   return {summary.IsSolutionUsable(), summary.termination_type == ceres::CONVERGENCE,
-          static_cast<int>(summary.iterations.size()), summary.message};
+          static_cast<int>(summary.iterations.size()), summary.final_cost, summary.message};
 }
 
-struct Quality {
-  double inlier_fraction = 0.0;
-  double mean_inlier_px = 0.0;
-};
-
-// Full-res distances of the in-field points at the corrected pose.
-Quality evaluate(const std::vector<Eigen::Vector3d>& in_field, const Eigen::Vector3d& centre, const CarmView& view,
-                 const PaddedMap& full, const double* angle_axis, const double* translation, double inlier_px) {
-  int inliers = 0;
-  double sum = 0.0;
+// Full-res distances of the in-field points of one view at the corrected pose.
+ViewFit fitOf(const std::vector<Eigen::Vector3d>& in_field, const Eigen::Vector3d& centre, const CarmView& view,
+              const PaddedMap& full, const double* angle_axis, const double* translation, double inlier_px) {
+  std::vector<double> d;
+  d.reserve(in_field.size());
   for (const Eigen::Vector3d& p : in_field) {
     const Eigen::Vector2d px = view.project(corrected(p, centre, angle_axis, translation));
-    const double d = full.evaluate(px.x(), px.y());
-    if (d < inlier_px) {
+    d.push_back(full.evaluate(px.x(), px.y()) / full.scale);  // full-res px at any level
+  }
+  ViewFit fit;
+  fit.points_in_field = static_cast<int>(d.size());
+  if (d.empty()) return fit;
+  int inliers = 0;
+  double sum_in = 0.0, sum = 0.0;
+  for (double x : d) {
+    sum += x;
+    if (x < inlier_px) {
       ++inliers;
-      sum += d;
+      sum_in += x;
     }
   }
-  Quality q;
-  q.inlier_fraction = in_field.empty() ? 0.0 : static_cast<double>(inliers) / static_cast<double>(in_field.size());
-  q.mean_inlier_px = inliers > 0 ? sum / inliers : 0.0;
-  return q;
+  std::nth_element(d.begin(), d.begin() + static_cast<long>(d.size() / 2), d.end());
+  fit.inlier_fraction = static_cast<double>(inliers) / static_cast<double>(d.size());
+  fit.mean_inlier_px = inliers > 0 ? sum_in / inliers : 0.0;
+  fit.mean_px = sum / static_cast<double>(d.size());
+  fit.median_px = d[d.size() / 2];
+  const double pitch = view.detector.spacing_col_mm, to_iso = 1.0 / view.magnification();
+  fit.mean_mm_detector = fit.mean_px * pitch;
+  fit.mean_mm_isocentre = fit.mean_mm_detector * to_iso;
+  fit.median_mm_isocentre = fit.median_px * pitch * to_iso;
+  return fit;
 }
 
 Eigen::Matrix4d composePose(const Eigen::Matrix4d& initial, const Eigen::Vector3d& centre, const double* angle_axis,
@@ -276,11 +330,20 @@ Eigen::Matrix4d composePose(const Eigen::Matrix4d& initial, const Eigen::Vector3
   return correction * initial;
 }
 
+using LevelMaps = std::vector<std::unique_ptr<PaddedMap>>;
+
+LevelMaps paddedLevels(const FeatureMaps& maps, double pad_slope, size_t count) {
+  LevelMaps levels;
+  for (size_t l = 0; l < count; ++l)
+    levels.push_back(std::make_unique<PaddedMap>(maps.distance[l], maps.scale[l], pad_slope));
+  return levels;
+}
+
 }  // namespace
 
-RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& view, const FeatureMaps& maps,
-                                    const Eigen::Matrix4d& initial_pose, const RefineParams& params) {
-  if (std::string why = inputProblem(model, view, maps, initial_pose, params); !why.empty())
+RefineResult refineViews(const VesselModel& model, std::span<const RegistrationView> views,
+                         const Eigen::Matrix4d& initial_pose, const RefineParams& params) {
+  if (std::string why = inputProblem(model, views, initial_pose, params); !why.empty())
     return failed(initial_pose, std::move(why));
 
   const std::vector<Eigen::Vector3d> pts = posedSample(model, initial_pose, params.max_points);
@@ -288,28 +351,40 @@ RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& vi
   for (const Eigen::Vector3d& p : pts) centre += p;
   centre /= static_cast<double>(pts.size());
 
-  std::vector<std::unique_ptr<PaddedMap>> levels;
-  for (size_t l = 0; l < maps.distance.size(); ++l)
-    levels.push_back(std::make_unique<PaddedMap>(maps.distance[l], maps.scale[l], params.pad_slope));
+  const size_t level_count = views[0].maps.distance.size();
+  std::vector<LevelMaps> levels;
+  for (const RegistrationView& v : views) levels.push_back(paddedLevels(v.maps, params.pad_slope, level_count));
+  const std::optional<Eigen::Vector3d> depth_axis = poorlyObservedDepth(views, params.parallel_views_deg);
 
   // Coarse to fine: the coarse maps' wider basins bring the pose close, the full-res
-  // map finishes it.
-  double angle_axis[3] = {0, 0, 0}, translation[3] = {0, 0, 0};
-  LevelResult last;
-  const size_t min_points = static_cast<size_t>(std::ceil(params.min_inside_fraction * static_cast<double>(pts.size())));
-  // The coarsest level first solves the shift alone: a large in-plane offset would
-  // otherwise be partly explained by a spurious rotation that then diverges.
+  // map finishes it. The coarsest level first solves the shift alone: a large
+  // in-plane offset would otherwise be partly explained by a spurious rotation that
+  // then diverges.
   struct Stage {
     size_t level;
     bool translation_only;
   };
   std::vector<Stage> stages;
-  if (params.translation_first) stages.push_back({levels.size() - 1, true});
-  for (size_t l = levels.size(); l-- > 0;) stages.push_back({l, false});
+  const size_t finest = std::min(level_count - 1, static_cast<size_t>(std::max(0, params.finest_level)));
+  if (params.translation_first && !params.translation_only) stages.push_back({level_count - 1, true});
+  for (size_t l = level_count; l-- > finest;) stages.push_back({l, params.translation_only});
+
+  double angle_axis[3] = {0, 0, 0}, translation[3] = {0, 0, 0};
+  const size_t min_points =
+      std::max<size_t>(6, static_cast<size_t>(std::ceil(params.min_inside_fraction * static_cast<double>(pts.size()))));
+  LevelResult last;
+  int iterations = 0;
   for (const Stage& stage : stages) {
-    const std::vector<Eigen::Vector3d> used = pointsInField(pts, centre, view, maps, angle_axis, translation);
-    if (used.size() < std::max<size_t>(min_points, 6)) return failed(initial_pose, "model projects outside the image");
-    last = solveLevel(used, centre, view, *levels[stage.level], params, stage.translation_only, angle_axis, translation);
+    std::vector<std::vector<Eigen::Vector3d>> used(views.size());
+    std::vector<LevelTerm> terms;
+    for (size_t i = 0; i < views.size(); ++i) {
+      used[i] = pointsInField(pts, centre, views[i], angle_axis, translation);
+      if (used[i].size() < min_points)
+        return failed(initial_pose, viewLabel(i, views.size()) + "model projects outside the image");
+      terms.push_back({&used[i], &views[i].view, levels[i][stage.level].get()});
+    }
+    last = solveLevel(terms, centre, depth_axis, params, stage.translation_only, angle_axis, translation);
+    iterations += last.iterations;
     if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);
   }
 
@@ -322,25 +397,60 @@ RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& vi
     return failed(initial_pose, os.str());
   }
 
-  const std::vector<Eigen::Vector3d> final_pts = pointsInField(pts, centre, view, maps, angle_axis, translation);
-  if (final_pts.size() < std::max<size_t>(min_points, 6))
-    return failed(initial_pose, "model projects outside the image after refinement");
-  const Quality q = evaluate(final_pts, centre, view, *levels[0], angle_axis, translation, params.inlier_px);
+  RefineResult result;
+  result.iterations = iterations;
+  result.cost = last.cost;
+  result.depth_prior = depth_axis.has_value();
+  int in_field = 0;
+  double inliers = 0.0, inlier_sum = 0.0;
+  for (size_t i = 0; i < views.size(); ++i) {
+    const std::vector<Eigen::Vector3d> final_pts = pointsInField(pts, centre, views[i], angle_axis, translation);
+    if (final_pts.size() < min_points)
+      return failed(initial_pose, viewLabel(i, views.size()) + "model projects outside the image after refinement");
+    const ViewFit fit =
+        fitOf(final_pts, centre, views[i].view, *levels[i][finest], angle_axis, translation, params.inlier_px);
+    in_field += fit.points_in_field;
+    inliers += fit.inlier_fraction * fit.points_in_field;
+    inlier_sum += fit.mean_inlier_px * fit.inlier_fraction * fit.points_in_field;
+    result.views.push_back(fit);
+  }
+  const double inlier_fraction = inliers / std::max(1, in_field);
+  const double mean_inlier_px = inliers > 0.0 ? inlier_sum / inliers : 0.0;
   std::ostringstream os;
-  os << std::lround(100 * q.inlier_fraction) << " % inliers, mean " << q.mean_inlier_px << " px";
-  if (q.inlier_fraction < params.weak_inlier_fraction) return failed(initial_pose, "too few inliers: " + os.str());
+  os << std::lround(100 * inlier_fraction) << " % inliers, mean " << mean_inlier_px << " px";
+  if (inlier_fraction < params.weak_inlier_fraction) {
+    RefineResult r = failed(initial_pose, "too few inliers: " + os.str());
+    r.views = std::move(result.views);
+    return r;
+  }
 
-  RegistrationRecord rec;
+  RegistrationRecord& rec = result.record;
   rec.pose = composePose(initial_pose, centre, angle_axis, translation);
-  rec.residual_px = q.mean_inlier_px;
-  const bool good = q.inlier_fraction >= params.ok_inlier_fraction && q.mean_inlier_px <= params.ok_mean_inlier_px;
+  rec.residual_px = mean_inlier_px;
+  const bool good = inlier_fraction >= params.ok_inlier_fraction && mean_inlier_px <= params.ok_mean_inlier_px;
   if (good && last.converged) {
     rec.status = RegistrationStatus::Ok;
   } else {
     rec.status = RegistrationStatus::Weak;
     rec.reason = (last.converged ? "marginal quality: " : "did not converge in the iteration limit: ") + os.str();
   }
-  return rec;
+  return result;
+}
+
+RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& view, const FeatureMaps& maps,
+                                    const Eigen::Matrix4d& initial_pose, const RefineParams& params) {
+  const RegistrationView single{view, maps};
+  return refineViews(model, std::span(&single, 1), initial_pose, params).record;
+}
+
+ViewFit evaluateFit(const VesselModel& model, const RegistrationView& rv, const Eigen::Matrix4d& pose,
+                    const RefineParams& params) {
+  if (model.points.empty() || rv.maps.distance.empty() || !pose.allFinite() || !rv.view.P.allFinite()) return {};
+  const std::vector<Eigen::Vector3d> pts = posedSample(model, pose, params.max_points);
+  const PaddedMap full(rv.maps.distance[0], rv.maps.scale[0], params.pad_slope);
+  const double zero[3] = {0, 0, 0};
+  return fitOf(pointsInField(pts, Eigen::Vector3d::Zero(), rv, zero, zero), Eigen::Vector3d::Zero(), rv.view, full, zero,
+               zero, params.inlier_px);
 }
 
 }  // namespace carmd

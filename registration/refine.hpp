@@ -1,8 +1,12 @@
 #pragma once
-// Single-view 2D/3D refinement: a 6-DoF rigid correction of the vessel model that
-// pulls its projected centreline points onto the frame's vessel centrelines
-// (distance-transform residuals, Ceres, coarse-to-fine), with a depth prior.
+// 2D/3D refinement: a 6-DoF rigid correction of the vessel model that pulls its
+// projected centreline points onto the vessel centrelines seen in one or more
+// X-ray views of the same static scene (distance-transform residuals, Ceres,
+// coarse-to-fine). One view needs a depth prior; several views fix the depth.
 #include <Eigen/Core>
+#include <span>
+#include <string>
+#include <vector>
 
 #include "core/geometry.hpp"
 #include "core/vessel_model.hpp"
@@ -11,22 +15,33 @@
 
 namespace carmd {
 
+// One X-ray view to register against: its geometry and its frame's features.
+struct RegistrationView {
+  CarmView view;
+  FeatureMaps maps;
+};
+
 struct RefineParams {
   int max_points = 400;              // model points used (evenly strided subsample)
   int max_iterations_per_level = 50;
   bool translation_first = true;            // coarsest level: shift alone before the full 6-DoF solve
+  bool translation_only = false;            // solve the shift alone at every level (a search's inner step)
+  int finest_level = 0;                     // stop after this pyramid level (0 = full resolution)
   double coarse_function_tolerance = 1e-4;  // relative cost change that ends a coarse level (fine: 1e-6)
   double loss_scale_px = 3.0;        // Cauchy scale, full-res px (scaled per level)
-  // Depth prior. A single view sees a shift along the central ray only as a ~0.13 %
-  // per mm change of magnification, so without a prior depth drifts and trades
-  // against rotation. The prior residual is sqrt(N) * dz / depth_sigma_mm (in level
-  // px): a depth shift of depth_sigma_mm costs as much as every one of the N points
-  // lying 1 px off. dz is the correction's translation along the view's beam.
+  // Depth prior, used only when the views' beams are within parallel_views_deg of
+  // each other (always for a single view). A single view sees a shift along the
+  // central ray only as a ~0.13 % per mm change of magnification, so without a prior
+  // depth drifts and trades against rotation. The prior residual is
+  // sqrt(N) * dz / depth_sigma_mm (in level px): a depth shift of depth_sigma_mm
+  // costs as much as every one of the N points lying 1 px off. dz is the
+  // correction's translation along the mean beam.
   double depth_sigma_mm = 10.0;
+  double parallel_views_deg = 10.0;
   double pad_slope = 1.0;            // distance growth per px outside the image (level px / level px)
-  // Quality, on the full-res map at the final pose.
+  // Quality, on the full-res maps at the final pose (pooled over the views).
   double inlier_px = 2.0;            // a point within this distance of a centreline is an inlier
-  double ok_inlier_fraction = 0.7;
+  double ok_inlier_fraction = 0.6;   // real centerline models are rarely all visible
   double ok_mean_inlier_px = 1.0;
   double weak_inlier_fraction = 0.4;
   double min_vessel_fraction = 1e-3;  // fewer centreline pixels: "no vessels in frame"
@@ -35,10 +50,40 @@ struct RefineParams {
   double max_translation_mm = 40.0;
 };
 
-// Refines initial_pose (model -> patient, LPS) against one frame. Ok / Weak carry the
-// refined pose; Failed keeps initial_pose and says why in `reason`. residual_px is
-// the mean distance (full-res px) of the inlier points at the returned pose.
+// How a posed model projects into one view: distances (full-res px) from the
+// projected model points that fall inside the feature field to the nearest
+// detected centreline pixel.
+struct ViewFit {
+  int points_in_field = 0;
+  double inlier_fraction = 0.0;
+  double mean_inlier_px = 0.0;  // over the inliers (within inlier_px)
+  double mean_px = 0.0;         // over every in-field point
+  double median_px = 0.0;
+  double mean_mm_detector = 0.0;  // mean_px at the detector's pixel pitch
+  double mean_mm_isocentre = 0.0;  // ... scaled back to the isocentre plane (x SOD / SID)
+  double median_mm_isocentre = 0.0;
+};
+
+struct RefineResult {
+  RegistrationRecord record;   // pose, status, reason, residual_px (pooled mean_inlier_px)
+  std::vector<ViewFit> views;  // at the returned pose, one per view
+  int iterations = 0;          // Ceres iterations over all levels
+  double cost = 0.0;           // final robust cost of the finest level
+  bool depth_prior = false;    // whether the views needed the depth prior
+};
+
+// Refines initial_pose (model -> patient, LPS) against every view at once: one
+// rigid pose explains them all. Ok / Weak carry the refined pose; Failed keeps
+// initial_pose and says why in `reason`.
+RefineResult refineViews(const VesselModel& model, std::span<const RegistrationView> views,
+                         const Eigen::Matrix4d& initial_pose, const RefineParams& params = {});
+
+// The single-view case (tracking): a depth prior holds the depth.
 RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& view, const FeatureMaps& maps,
                                     const Eigen::Matrix4d& initial_pose, const RefineParams& params = {});
+
+// How `pose` projects into one view, without refining (e.g. a pose fitted on other views).
+ViewFit evaluateFit(const VesselModel& model, const RegistrationView& view, const Eigen::Matrix4d& pose,
+                    const RefineParams& params = {});
 
 }  // namespace carmd

@@ -81,6 +81,46 @@ float percentile(const cv::Mat& value, const cv::Mat& inside, double q) {
   return *nth;
 }
 
+// The part of the frame the X-rays reach: non-zero pixels, less the dark regions
+// (collimator blades, the detector's dark frame) that connect to the image border.
+// Vessels are dark too but thin and mostly inside, so they survive.
+cv::Mat exposedFieldOf(const cv::Mat& img, double dark_fraction) {
+  const cv::Mat nonzero = img > 0.0f;
+  cv::Mat blurred;
+  cv::GaussianBlur(img, blurred, {0, 0}, 3.0, 3.0, cv::BORDER_REPLICATE);
+  std::vector<float> vals(blurred.begin<float>(), blurred.end<float>());
+  std::nth_element(vals.begin(), vals.begin() + static_cast<std::ptrdiff_t>(vals.size() / 2), vals.end());
+  const float median = vals[vals.size() / 2];
+  cv::Mat dark = blurred < static_cast<float>(dark_fraction) * median;
+  cv::Mat labels;
+  const int n = cv::connectedComponents(dark, labels, 8, CV_32S);
+  std::vector<bool> touches(static_cast<size_t>(n), false);
+  for (int c = 0; c < labels.cols; ++c) touches[labels.at<int>(0, c)] = touches[labels.at<int>(labels.rows - 1, c)] = true;
+  for (int r = 0; r < labels.rows; ++r) touches[labels.at<int>(r, 0)] = touches[labels.at<int>(r, labels.cols - 1)] = true;
+  cv::Mat field = nonzero.clone();
+  for (int r = 0; r < labels.rows; ++r) {
+    const int* l = labels.ptr<int>(r);
+    const unsigned char* d = dark.ptr<unsigned char>(r);
+    unsigned char* f = field.ptr<unsigned char>(r);
+    for (int c = 0; c < labels.cols; ++c)
+      if (d[c] && touches[static_cast<size_t>(l[c])]) f[c] = 0;
+  }
+  return field;
+}
+
+// Drops centreline fragments of fewer than min_px pixels: noise, not vessels.
+void dropShortFragments(cv::Mat& mask, int min_px) {
+  if (min_px <= 1) return;
+  cv::Mat labels, stats, centroids;
+  const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids, 8, CV_32S);
+  for (int r = 0; r < mask.rows; ++r) {
+    const int* l = labels.ptr<int>(r);
+    unsigned char* m = mask.ptr<unsigned char>(r);
+    for (int c = 0; c < mask.cols; ++c)
+      if (m[c] && l[c] > 0 && l[c] < n && stats.at<int>(l[c], cv::CC_STAT_AREA) < min_px) m[c] = 0;
+  }
+}
+
 // Non-maximum suppression across the vessel: the ridge of the response is the centreline.
 cv::Mat centreline(const Vesselness& ves, const cv::Mat& inside, float threshold) {
   cv::Mat mask = cv::Mat::zeros(ves.value.size(), CV_8U);
@@ -122,13 +162,14 @@ void buildPyramid(const cv::Mat& mask, int levels, FeatureMaps& maps) {
 
 }  // namespace
 
-FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& params) {
+FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& params, const cv::Mat& exposed_field) {
   FeatureMaps maps;
   if (frame.width <= 2 || frame.height <= 2 || frame.pixels.size() != static_cast<size_t>(frame.width) * frame.height)
     return maps;
   cv::Mat img = normalisedFloat(frame);
   const double max_sigma = params.sigmas_px.empty() ? 0.0 : *std::max_element(params.sigmas_px.begin(), params.sigmas_px.end());
-  const cv::Mat raw_inside = img > 0.0f;
+  cv::Mat raw_inside = exposedFieldOf(img, params.collimator_fraction);
+  if (!exposed_field.empty() && exposed_field.size() == raw_inside.size()) raw_inside &= exposed_field != 0;
   const int shutter_pixels = cv::countNonZero(raw_inside);
   if (shutter_pixels == 0) return maps;
   // Outside the shutter takes the mean inside value so blurring sees no step there.
@@ -142,6 +183,7 @@ FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& para
   const float top = percentile(ves.value, inside, 0.999);
   const float threshold = std::max(static_cast<float>(params.min_vesselness), static_cast<float>(params.threshold_frac) * top);
   maps.vessel_mask = centreline(ves, inside, threshold);
+  dropShortFragments(maps.vessel_mask, params.min_centreline_px);
   maps.vessel_fraction = static_cast<double>(cv::countNonZero(maps.vessel_mask)) / shutter_pixels;
   if (maps.vessel_fraction > 0.0) buildPyramid(maps.vessel_mask, std::max(1, params.levels), maps);
   return maps;

@@ -14,9 +14,13 @@ struct FeatureParams {
   // in radius at 0.3 mm pitch, so the largest scale reaches past the brief's ~4 px.
   std::vector<double> sigmas_px = {1.5, 3.0, 5.0};
   double blobness_beta = 0.5;      // Frangi's beta: suppresses blobs (|l1| ~ |l2|)
-  double threshold_frac = 0.12;    // centreline threshold: fraction of the 99.9th percentile
+  double threshold_frac = 0.08;    // centreline threshold: fraction of the 99.9th percentile
   double min_vesselness = 0.004;   // absolute floor (normalised grey units): flat frames give none
   int shutter_erode_px = 4;        // plus 2 * largest sigma, keeps the shutter edge out
+  // Collimator blades and dark frame borders: smoothed pixels darker than this
+  // fraction of the median that connect to the image border are outside the field.
+  double collimator_fraction = 0.45;
+  int min_centreline_px = 4;       // shorter 8-connected centreline fragments are noise
   int levels = 3;                  // pyramid levels, each half the previous
 };
 
@@ -29,7 +33,10 @@ struct FeatureMaps {
 };
 
 // An empty frame (or one without any pixel inside a shutter) gives maps with
-// vessel_fraction 0 and no distance levels.
-FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& params = {});
+// vessel_fraction 0 and no distance levels. `exposed_field` (CV_8U, non-zero inside),
+// when given, is the shutter the recording states (DICOM XA); it is intersected with
+// what the frame itself shows.
+FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& params = {},
+                               const cv::Mat& exposed_field = {});
 
 }  // namespace carmd

@@ -1,0 +1,208 @@
+#include "registration/global_search.hpp"
+
+#include <Eigen/Geometry>
+#include <opencv2/imgproc.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <numbers>
+#include <random>
+#include <vector>
+
+namespace carmd {
+namespace {
+
+Eigen::Vector3d centroidOf(const std::vector<Eigen::Vector3d>& pts) {
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& p : pts) c += p;
+  return c / static_cast<double>(pts.size());
+}
+
+std::vector<Eigen::Vector3d> strided(const VesselModel& model, int max_points) {
+  const size_t n = model.points.size(), m = static_cast<size_t>(std::max(1, max_points));
+  const size_t stride = std::max<size_t>(1, (n + m - 1) / m);
+  std::vector<Eigen::Vector3d> out;
+  for (size_t i = 0; i < n; i += stride) out.push_back(model.points[i]);
+  return out;
+}
+
+// Least-squares meeting point of the rays from each source through its view's
+// vessel centroid. A weak pull towards the isocentre along each beam keeps a single
+// view (or parallel views) determined: there the point lands at the isocentre's depth.
+Eigen::Vector3d triangulateVesselCentroid(std::span<const RegistrationView> views) {
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d b = Eigen::Vector3d::Zero();
+  constexpr double kDepthPull = 1e-3;
+  for (const RegistrationView& rv : views) {
+    const cv::Moments m = cv::moments(rv.maps.vessel_mask, true);
+    const CarmView& v = rv.view;
+    Eigen::Vector3d direction = v.beam;
+    if (m.m00 > 0) direction = (v.detectorPoint(m.m10 / m.m00, m.m01 / m.m00) - v.source).normalized();
+    const Eigen::Matrix3d across = Eigen::Matrix3d::Identity() - direction * direction.transpose();
+    A += across;
+    b += across * v.source;
+    const Eigen::Matrix3d along = kDepthPull * v.beam * v.beam.transpose();
+    A += along;
+    b += along * v.isocenter;
+  }
+  return A.ldlt().solve(b);
+}
+
+// Shoemake's uniform random rotations.
+std::vector<Eigen::Matrix3d> uniformRotations(int count, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  std::vector<Eigen::Matrix3d> out{Eigen::Matrix3d::Identity()};
+  while (static_cast<int>(out.size()) < count) {
+    const double u1 = unit(rng), u2 = 2 * std::numbers::pi * unit(rng), u3 = 2 * std::numbers::pi * unit(rng);
+    const Eigen::Quaterniond q(std::sqrt(u1) * std::cos(u3), std::sqrt(1 - u1) * std::sin(u2),
+                               std::sqrt(1 - u1) * std::cos(u2), std::sqrt(u1) * std::sin(u3));
+    out.push_back(q.toRotationMatrix());
+  }
+  return out;
+}
+
+// Mean over views of each point's distance (full-res px) to the nearest centreline,
+// saturated at truncate_px, read from the chosen pyramid level (bilinear).
+double truncatedScore(const std::vector<Eigen::Vector3d>& posed, std::span<const RegistrationView> views, size_t level,
+                      double truncate_px) {
+  double total = 0.0;
+  for (const RegistrationView& rv : views) {
+    const cv::Mat& dist = rv.maps.distance[level];
+    const double s = rv.maps.scale[level];
+    double sum = 0.0;
+    for (const Eigen::Vector3d& y : posed) {
+      double d = truncate_px;
+      if (rv.view.depth(y) > 0.0) {
+        const Eigen::Vector2d px = rv.view.project(y);
+        const double gc = (px.x() + 0.5) * s - 0.5, gr = (px.y() + 0.5) * s - 0.5;
+        const int c0 = static_cast<int>(std::floor(gc)), r0 = static_cast<int>(std::floor(gr));
+        if (c0 >= 0 && r0 >= 0 && c0 + 1 < dist.cols && r0 + 1 < dist.rows) {
+          const double fc = gc - c0, fr = gr - r0;
+          const double v = (1 - fr) * ((1 - fc) * dist.at<double>(r0, c0) + fc * dist.at<double>(r0, c0 + 1)) +
+                           fr * ((1 - fc) * dist.at<double>(r0 + 1, c0) + fc * dist.at<double>(r0 + 1, c0 + 1));
+          d = std::min(truncate_px, v / s);
+        }
+      }
+      sum += d;
+    }
+    total += sum / static_cast<double>(posed.size());
+  }
+  return total / static_cast<double>(views.size());
+}
+
+Eigen::Matrix4d poseAbout(const Eigen::Matrix3d& R, const Eigen::Vector3d& model_centroid, const Eigen::Vector3d& at) {
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  T.topLeftCorner<3, 3>() = R;
+  T.topRightCorner<3, 1>() = at - R * model_centroid;
+  return T;
+}
+
+std::vector<Eigen::Vector3d> posedPoints(const std::vector<Eigen::Vector3d>& pts, const Eigen::Matrix4d& T) {
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(pts.size());
+  for (const Eigen::Vector3d& p : pts) out.push_back(T.topLeftCorner<3, 3>() * p + T.topRightCorner<3, 1>());
+  return out;
+}
+
+double angleBetweenDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
+  return Eigen::AngleAxisd(a.transpose() * b).angle() * 180.0 / std::numbers::pi;
+}
+
+}  // namespace
+
+GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
+                                    const GlobalSearchParams& search, const RefineParams& refine) {
+  const auto t0 = std::chrono::steady_clock::now();
+  GlobalSearchResult out;
+  out.start_pose = Eigen::Matrix4d::Identity();
+  if (model.points.empty() || views.empty()) {
+    out.best.record.status = RegistrationStatus::Failed;
+    out.best.record.reason = model.points.empty() ? "empty model" : "no views";
+    return out;
+  }
+  for (const RegistrationView& rv : views)
+    if (rv.maps.distance.empty() || rv.maps.vessel_mask.empty()) {
+      out.best.record.status = RegistrationStatus::Failed;
+      out.best.record.reason = "no vessels in frame";
+      return out;
+    }
+
+  const std::vector<Eigen::Vector3d> pts = strided(model, search.max_points);
+  const Eigen::Vector3d model_centroid = centroidOf(model.points);
+  out.centroid_lps = triangulateVesselCentroid(views);
+  const size_t coarsest = views[0].maps.distance.size() - 1;
+
+  struct Scored {
+    double score;
+    Eigen::Matrix3d R;
+    Eigen::Vector3d t;  // model -> patient translation
+  };
+  std::vector<Scored> scored;
+  for (const Eigen::Matrix3d& R : uniformRotations(search.rotation_samples, search.seed))
+  {
+    const Eigen::Matrix4d T = poseAbout(R, model_centroid, out.centroid_lps);
+    scored.push_back({truncatedScore(posedPoints(pts, T), views, coarsest, search.truncate_px), R,
+                      T.topRightCorner<3, 1>()});
+  }
+  std::sort(scored.begin(), scored.end(), [](const Scored& a, const Scored& b) { return a.score < b.score; });
+
+  // The best orientations get their own shift (translation-only, coarsest level):
+  // the triangulated centroid is only as good as the vessels' image centroids.
+  RefineParams shift_only = refine;
+  shift_only.translation_only = true;
+  shift_only.finest_level = static_cast<int>(coarsest);
+  shift_only.weak_inlier_fraction = 0.0;
+  shift_only.max_translation_mm = 80.0;
+  const size_t shifted = std::min(scored.size(), static_cast<size_t>(search.shifted_candidates));
+  for (size_t i = 0; i < shifted; ++i) {
+    const Eigen::Matrix4d start = poseAbout(scored[i].R, model_centroid, out.centroid_lps);
+    const RefineResult r = refineViews(model, views, start, shift_only);
+    const Eigen::Matrix4d& pose = r.record.pose;
+    scored[i].t = pose.topRightCorner<3, 1>();
+    scored[i].score = truncatedScore(posedPoints(pts, pose), views, coarsest, search.truncate_px);
+  }
+  std::sort(scored.begin(), scored.begin() + static_cast<long>(shifted),
+            [](const Scored& a, const Scored& b) { return a.score < b.score; });
+
+  // The best candidates, each at least two sample spacings from a better one, so
+  // the refinements explore different basins.
+  std::vector<const Scored*> picked;
+  const double spacing_deg = std::cbrt(8 * std::numbers::pi * std::numbers::pi / search.rotation_samples) * 180.0 /
+                             std::numbers::pi;
+  for (size_t i = 0; i < shifted; ++i) {
+    if (static_cast<int>(picked.size()) >= search.candidates) break;
+    const bool distinct = std::none_of(picked.begin(), picked.end(), [&](const Scored* s) {
+      return angleBetweenDeg(s->R, scored[i].R) < 2 * spacing_deg;
+    });
+    if (distinct) picked.push_back(&scored[i]);
+  }
+
+  RefineParams wide = refine;
+  wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
+  wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
+  double best_score = std::numeric_limits<double>::infinity();
+  for (const Scored* s : picked) {
+    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
+    start.topLeftCorner<3, 3>() = s->R;
+    start.topRightCorner<3, 1>() = s->t;
+    RefineResult r = refineViews(model, views, start, wide);
+    ++out.candidates_refined;
+    if (r.record.status == RegistrationStatus::Failed) continue;
+    const double score = truncatedScore(posedPoints(pts, r.record.pose), views, 0, search.truncate_px);
+    if (score < best_score) {
+      best_score = score;
+      out.best = std::move(r);
+      out.start_pose = start;
+    }
+  }
+  if (!std::isfinite(best_score)) {
+    out.best.record.status = RegistrationStatus::Failed;
+    out.best.record.reason = "no orientation candidate refined successfully";
+  }
+  out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return out;
+}
+
+}  // namespace carmd

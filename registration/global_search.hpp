@@ -1,0 +1,40 @@
+#pragma once
+// A start for refineViews when the model's frame is unknown (e.g. centerlines
+// reconstructed in some other system's coordinates): the model's centroid is put
+// where the views' vessel centroids triangulate, then its orientation is searched
+// over all of SO(3) on the coarsest distance maps, and the best few candidates are
+// refined jointly. See docs/registration.md.
+#include <Eigen/Core>
+#include <cstdint>
+#include <span>
+
+#include "core/vessel_model.hpp"
+#include "registration/refine.hpp"
+
+namespace carmd {
+
+struct GlobalSearchParams {
+  int rotation_samples = 6000;  // uniform over SO(3): ~13 deg between neighbours
+  int shifted_candidates = 200;  // best orientations whose shift is then solved (coarsest level)
+  int candidates = 16;           // best of those refined with refineViews
+  double truncate_px = 24.0;    // full-res px: a point's score saturates beyond this
+  int max_points = 150;         // model points used for scoring
+  std::uint32_t seed = 1;       // the sample set is deterministic
+};
+
+struct GlobalSearchResult {
+  RefineResult best;               // the refined best candidate (its record.pose is the answer)
+  Eigen::Matrix4d start_pose;      // the unrefined candidate it came from
+  Eigen::Vector3d centroid_lps;    // where the model centroid was placed
+  int candidates_refined = 0;
+  double seconds = 0.0;
+};
+
+// Places the centroid (one view: on the central ray at the isocentre's depth,
+// shifted to the vessels' image centroid), scores every sampled orientation,
+// refines the best `candidates` and returns the one with the lowest mean
+// full-res distance over the views.
+GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
+                                    const GlobalSearchParams& search = {}, const RefineParams& refine = {});
+
+}  // namespace carmd
