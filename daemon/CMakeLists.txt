@@ -18,3 +18,6 @@ target_link_libraries(carmd_daemon
 
 add_executable(carmd main.cpp)
 target_link_libraries(carmd PRIVATE carmd_daemon CLI11::CLI11)
+
+# The registration benchmark (folded in once done).
+include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)

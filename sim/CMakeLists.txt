@@ -5,3 +5,6 @@ add_library(carmd_sim
   scenario.cpp
 )
 target_link_libraries(carmd_sim PUBLIC carmd_core)
+
+# Registration benchmark cases (folded in once done).
+include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)

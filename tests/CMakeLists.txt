@@ -34,6 +34,6 @@ add_dependencies(carmd_e2e_tests carmd)
 gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
 
 # Driver test areas under construction (folded in here once done).
-foreach(area hid angulation v4l2)
+foreach(area hid angulation v4l2 regbench itk)
   include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
 endforeach()
