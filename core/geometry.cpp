@@ -82,6 +82,24 @@ CarmView makeCarmView(const Angulation& angulation, const Detector& detector) {
   return view;
 }
 
+CarmView viewInModelFrame(const CarmView& view, const Eigen::Matrix4d& model_to_patient) {
+  const Eigen::Matrix3d Rm = model_to_patient.topLeftCorner<3, 3>();
+  const Eigen::Vector3d tm = model_to_patient.topRightCorner<3, 1>();
+  const auto toModel = [&](const Eigen::Vector3d& p) -> Eigen::Vector3d { return Rm.transpose() * (p - tm); };
+  CarmView m = view;
+  m.isocenter = toModel(view.isocenter);
+  m.source = toModel(view.source);
+  m.detector_center = toModel(view.detector_center);
+  m.beam = Rm.transpose() * view.beam;
+  m.u = Rm.transpose() * view.u;
+  m.v = Rm.transpose() * view.v;
+  m.R = view.R * Rm;
+  m.t = -m.R * m.source;
+  m.P.leftCols<3>() = m.K * m.R;
+  m.P.col(3) = m.K * m.t;
+  return m;
+}
+
 Eigen::Vector2d CarmView::project(const Eigen::Vector3d& x) const {
   const Eigen::Vector3d h = P.leftCols<3>() * x + P.col(3);
   return h.head<2>() / h.z();

@@ -83,6 +83,12 @@ struct CarmView {
 // Builds the view; throws GeometryError naming the field for impossible input.
 CarmView makeCarmView(const Angulation& angulation, const Detector& detector);
 
+// The same X-ray camera expressed in a model's own frame, for a model placed in
+// patient space by `model_to_patient` (rigid): projecting a model point x with the
+// result equals projecting model_to_patient * x with `view`. Lets a renderer draw a
+// registered model or volume without moving its data.
+CarmView viewInModelFrame(const CarmView& view, const Eigen::Matrix4d& model_to_patient);
+
 // Inverse of makeCarmView's P: K, R, t under carmd's conventions (K(0,0) < 0,
 // K(1,1) > 0, K(2,2) = 1, det R = +1), the source, and the angles read off R.
 struct ProjectionDecomposition {

@@ -83,4 +83,11 @@ MirrorPose MirrorPose::facing(const Eigen::Vector3d& c, const Eigen::Vector3d& n
   return pose;
 }
 
+MirrorPose rigidlyMoved(const MirrorPose& pose, const Eigen::Matrix4d& rigid) {
+  MirrorPose moved = pose;
+  moved.center = transformPoint(rigid, pose.center);
+  moved.axes = rigid.topLeftCorner<3, 3>() * pose.axes;
+  return moved;
+}
+
 }  // namespace carmd

@@ -45,4 +45,7 @@ struct MirrorPose {
                            const Eigen::Vector2d& half_size_mm);
 };
 
+// The pose carried by a rigid transform (e.g. patient -> model frame).
+MirrorPose rigidlyMoved(const MirrorPose& pose, const Eigen::Matrix4d& rigid);
+
 }  // namespace carmd

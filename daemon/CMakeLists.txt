@@ -20,4 +20,6 @@ add_executable(carmd main.cpp)
 target_link_libraries(carmd PRIVATE carmd_daemon CLI11::CLI11)
 
 # The registration benchmark (folded in once done).
-include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
+if(NOT "regbench" IN_LIST CARMD_SKIP_AREAS)
+  include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
+endif()

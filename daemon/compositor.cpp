@@ -1,5 +1,6 @@
 #include "daemon/compositor.hpp"
 
+#include <Eigen/LU>
 #include <nlohmann/json.hpp>
 
 #include "daemon/json_eigen.hpp"
@@ -43,14 +44,17 @@ Scene sceneFrom(const Config& c, const CarmView& view, const MirrorState& ms, co
 }
 
 Compositor::Compositor(const Config& config, const VesselModel& model, Eigen::Vector3d soi, double soi_radius_mm,
-                       LayerRenderer* renderer, bool wait_for_layer)
+                       LayerRenderer* renderer, bool wait_for_layer, RegistrationTracker* tracker,
+                       const Eigen::Matrix4d& machine_pose)
     : config_(config),
       model_(model),
       soi_(std::move(soi)),
       soi_radius_mm_(soi_radius_mm),
       mirror_(mirrorStateFrom(config)),
       renderer_(renderer),
-      wait_for_layer_(wait_for_layer) {}
+      wait_for_layer_(wait_for_layer),
+      tracker_(tracker),
+      machine_pose_(machine_pose) {}
 
 Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                                                TimeNs t_now_ns) const {
@@ -86,15 +90,37 @@ Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::op
   return g;
 }
 
+// Only frames whose geometry is live are registered on (a moving or stale C-arm
+// would teach the tracker a wrong pose). Step mode waits for this frame's result.
+TrackedRegistration Compositor::registrationFor(const Frame& frame, const Geometry& geometry) {
+  if (!tracker_) {
+    TrackedRegistration machine;
+    machine.shown = machine.last_attempt = machineRegistration(machine_pose_, 0);
+    return machine;
+  }
+  if (geometry.view && geometry.state == OverlayState::Live) {
+    tracker_->submit(frame, *geometry.view);
+    if (wait_for_layer_)
+      if (auto done = tracker_->waitFor(frame.t_capture_ns, std::chrono::seconds(30))) return *done;
+  }
+  return tracker_->latest();
+}
+
 OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                                 const std::vector<MirrorInput>& inputs, TimeNs t_now_ns) {
   for (const auto& input : inputs) mirror_.apply(input);
   const Geometry geometry = judgeGeometry(frame, angulation, t_now_ns);
   const MirrorState& ms = mirror_.state();
 
+  const TrackedRegistration tracked = registrationFor(frame, geometry);
+  const RegistrationRecord& registration = tracked.shown;
+  const Eigen::Matrix4d& pose = registration.pose;
+  const Eigen::Matrix4d patient_to_model = pose.inverse();
+  const Eigen::Vector3d soi_patient = transformPoint(pose, soi_);
+  const bool attempt_failed = tracked.last_attempt.status == RegistrationStatus::Failed;
+
   std::optional<MirrorFrame> mirror;
-  if (geometry.view) mirror = mirror_.frame(*geometry.view, soi_);
-  const RegistrationRecord registration = machineRegistration(Eigen::Matrix4d::Identity(), frame.t_capture_ns);
+  if (geometry.view) mirror = mirror_.frame(*geometry.view, soi_patient);
 
   OutputFrame out;
   out.seq = frame.sequence;
@@ -108,11 +134,17 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   bool layer_drawn = false;
   std::optional<MirrorFrame> shown_mirror = mirror;  // the mirror the picture shows
   if (renderer_ && geometry.view && mirror && geometry.state != OverlayState::Hidden) {
-    const std::uint64_t version = renderer_->request(sceneFrom(config_, *geometry.view, ms, *mirror, soi_));
+    // The layer is drawn in the model's frame (the volume stays where it was
+    // scanned); the registered pose moves the camera and the mirror instead.
+    MirrorFrame mirror_in_model = *mirror;
+    mirror_in_model.pose = rigidlyMoved(mirror->pose, patient_to_model);
+    mirror_in_model.M = mirror_in_model.pose.reflection();
+    const Scene scene = sceneFrom(config_, viewInModelFrame(*geometry.view, pose), ms, mirror_in_model, soi_);
+    const std::uint64_t version = renderer_->request(scene);
     const auto layer = wait_for_layer_ ? renderer_->waitFor(version, std::chrono::seconds(30)) : renderer_->latest();
     // Step mode shows exactly this frame's scene or none (a failed or late render
     // must not make a deterministic run depend on timing).
-    const bool usable = layer && layer->scene.view.P == geometry.view->P && layer->layer->width == out.bgr.cols &&
+    const bool usable = layer && layer->scene.view.P == scene.view.P && layer->layer->width == out.bgr.cols &&
                         layer->layer->height == out.bgr.rows && (!wait_for_layer_ || layer->version == version);
     if (usable) {
       compositeLayer(out.bgr, layer->layer->rgba.data(), geometry.state != OverlayState::Live);
@@ -120,7 +152,7 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
       // In real time the newest layer may show the mirror a frame or two back:
       // draw its outline where the layer has it, and record that pose.
       if (layer->scene.mirror.enabled) {
-        shown_mirror->pose = layer->scene.mirror.pose;
+        shown_mirror->pose = rigidlyMoved(layer->scene.mirror.pose, pose);
         shown_mirror->M = layer->scene.mirror.pose.reflection();
       } else {
         shown_mirror.reset();
@@ -129,7 +161,7 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
                       {"version", layer->version},
                       {"current", layer->version == version},
                       {"render_ms", layer->render_ms},
-                      {"mirror_center_mm", toJson(layer->scene.mirror.pose.center)}};
+                      {"mirror_center_mm", toJson(shown_mirror->pose.center)}};
     } else {
       const std::string error = renderer_->lastError();
       layer_record = {{"renderer", "cpu"},
@@ -150,11 +182,17 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   overlay.view = geometry.view ? &*geometry.view : nullptr;
   overlay.model = &model_;
   overlay.model_to_patient = registration.pose;
-  overlay.soi = soi_;
+  overlay.soi = soi_patient;
   overlay.soi_radius_mm = soi_radius_mm_;
   overlay.mirror = shown_mirror ? &*shown_mirror : nullptr;
   overlay.state = geometry.state;
   overlay.status_text = geometry.reason.empty() ? std::string(toString(ms.encoding)) : geometry.reason;
+  // A failed registration is never shown as a good one: the banner says the pose
+  // drawn is the last accepted (or the machine) pose.
+  if (attempt_failed)
+    overlay.status_text += std::string(" | REG FAILED: ") + tracked.last_attempt.reason + " (showing " +
+                           (registration.status == RegistrationStatus::Machine ? "machine pose" : "last good pose") +
+                           ")";
   drawOverlay(out.bgr, overlay, style);
 
   json r;
@@ -198,7 +236,8 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   } else {
     r["mirror"] = nullptr;
   }
-  r["soi_mm"] = toJson(soi_);
+  r["soi_mm"] = toJson(soi_patient);
+  r["soi_model_mm"] = toJson(soi_);
   r["layer"] = layer_record;
   r["settings"] = {{"encoding", toString(ms.encoding)},
                    {"compositing", config_.overlay.occlusive ? "occlusive" : "front-to-back"},
@@ -213,10 +252,24 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   r["encoding"] = toString(ms.encoding);
   r["overlay_state"] = toString(geometry.state);
   r["overlay_reason"] = geometry.reason;
-  r["registration"] = {{"status", toString(registration.status)},
-                       {"pose", rowMajor(registration.pose)},
-                       {"residual_px", registration.residual_px ? json(*registration.residual_px) : json(nullptr)},
-                       {"t_frame_ns", registration.t_frame_ns}};
+  // status: of the pose drawn, "failed" when the newest attempt failed (the pose
+  // is then the last accepted one); t_frame_ns: the frame that pose was computed on.
+  const RegistrationRecord& attempt = tracked.last_attempt;
+  r["registration"] = {
+      {"status", attempt_failed ? "failed" : toString(registration.status)},
+      {"pose", rowMajor(pose)},
+      {"pose_status", toString(registration.status)},
+      {"residual_px", registration.residual_px ? json(*registration.residual_px) : json(nullptr)},
+      {"t_frame_ns", registration.t_frame_ns},
+      {"age_ms", registration.t_frame_ns > 0 ? json(static_cast<double>(frame.t_capture_ns - registration.t_frame_ns) /
+                                                    kNsPerMs)
+                                              : json(nullptr)},
+      {"reason", attempt_failed ? attempt.reason : registration.reason},
+      {"attempt", {{"status", toString(attempt.status)},
+                   {"t_frame_ns", attempt.t_frame_ns},
+                   {"ms", tracked.refine_ms},
+                   {"reason", attempt.reason}}},
+      {"tracking", tracker_ != nullptr}};
   r["inputs_applied"] = inputs.size();
   out.record = std::move(r);  // t_output_ns is added when the frame leaves the pipeline
   return out;

@@ -15,6 +15,7 @@
 #include "core/vessel_model.hpp"
 #include "daemon/config.hpp"
 #include "registration/registration.hpp"
+#include "registration/tracker.hpp"
 #include "render/cpu_overlay.hpp"
 #include "render/layer_renderer.hpp"
 
@@ -41,8 +42,11 @@ class Compositor {
   // `renderer`: the 3D layer service, or null for the CPU centerline overlay.
   // `wait_for_layer`: step mode waits for the layer of each frame's scene, so runs
   // are deterministic; real time never waits and uses the newest layer.
+  // `soi` is in the model's frame. `tracker`: per-frame registration, or null for
+  // the machine-based pose alone (`machine_pose`, model -> patient).
   Compositor(const Config& config, const VesselModel& model, Eigen::Vector3d soi, double soi_radius_mm = 0.0,
-             LayerRenderer* renderer = nullptr, bool wait_for_layer = false);
+             LayerRenderer* renderer = nullptr, bool wait_for_layer = false, RegistrationTracker* tracker = nullptr,
+             const Eigen::Matrix4d& machine_pose = Eigen::Matrix4d::Identity());
 
   // `angulation` is the sample valid at the frame's capture time, if any.
   // `inputs` are the mirror events stamped up to that time. `t_now_ns` is when the
@@ -66,8 +70,12 @@ class Compositor {
   Eigen::Vector3d soi_;
   double soi_radius_mm_;
   MirrorController mirror_;
+  TrackedRegistration registrationFor(const Frame& frame, const Geometry& geometry);
+
   LayerRenderer* renderer_;
   bool wait_for_layer_;
+  RegistrationTracker* tracker_;
+  Eigen::Matrix4d machine_pose_;
 };
 
 }  // namespace carmd

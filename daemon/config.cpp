@@ -84,6 +84,12 @@ const std::map<std::string, KeySpec>& schema() {
       {"overlay.line_px", {Kind::Int, 1, 16}},
       {"overlay.window", {Kind::Double, 0, 65536}},
       {"overlay.level", {Kind::Double, 0, 65536}},
+      {"registration.tracking", {Kind::Bool}},
+      {"registration.min_vessel_fraction", {Kind::Double, 0, 1}},
+      {"registration.max_from_machine_deg", {Kind::Double, 0, 90}},
+      {"registration.max_from_machine_mm", {Kind::Double, 0, 500}},
+      {"registration.sim_error_deg", {Kind::Double, 0, 45}},
+      {"registration.sim_error_mm", {Kind::Vec3, -100, 100}},
   };
   return keys;
 }
@@ -257,6 +263,13 @@ Config fromTable(const toml::table& t) {
   c.overlay.line_px = static_cast<int>(r.integer("overlay.line_px"));
   c.overlay.window = r.num("overlay.window");
   c.overlay.level = r.num("overlay.level");
+  c.registration.tracking = r.flag("registration.tracking");
+  c.registration.min_vessel_fraction = r.num("registration.min_vessel_fraction");
+  c.registration.max_from_machine_deg = r.num("registration.max_from_machine_deg");
+  c.registration.max_from_machine_mm = r.num("registration.max_from_machine_mm");
+  c.registration.sim_error_deg = r.num("registration.sim_error_deg");
+  for (int i = 0; i < 3; ++i)
+    c.registration.sim_error_mm[i] = r.at("registration.sim_error_mm", static_cast<size_t>(i));
   return c;
 }
 

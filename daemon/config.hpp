@@ -68,6 +68,15 @@ struct Config {
     double value_min = 0.0, value_max = 0.0;  // both 0: automatic
   } overlay;
   int egl_device = -1;
+  struct Registration {
+    bool tracking = true;               // refine per frame on a worker thread
+    double min_vessel_fraction = 2e-3;  // less vessel signal: the frame is skipped
+    double max_from_machine_deg = 15.0, max_from_machine_mm = 30.0;
+    // Simulator only: how far the stored (machine) model pose is from the truth,
+    // a rotation about the model centroid and a shift, so tracking has work to do.
+    double sim_error_deg = 0.0;
+    Eigen::Vector3d sim_error_mm = Eigen::Vector3d::Zero();
+  } registration;
 };
 
 std::string_view defaultConfigToml();

@@ -2,7 +2,9 @@
 
 #include <spdlog/spdlog.h>
 
+#include <Eigen/Geometry>
 #include <algorithm>
+#include <numbers>
 #include <chrono>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -12,6 +14,7 @@
 #include "core/source.hpp"
 #include "daemon/compositor.hpp"
 #include "daemon/recorder.hpp"
+#include "registration/tracker.hpp"
 #include "render/raycast_scene.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
@@ -44,6 +47,20 @@ sim::AngulationTrajectory trajectory(const Config& c) {
   t.start_s = c.move.start_s;
   t.duration_s = c.move.duration_s;
   return t;
+}
+
+Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) {
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& p : model.points) centroid += p;
+  if (!model.points.empty()) centroid /= static_cast<double>(model.points.size());
+  // A fixed oblique axis: the error is reproducible and not about any view's beam.
+  const Eigen::Matrix3d R =
+      Eigen::AngleAxisd(c.registration.sim_error_deg * std::numbers::pi / 180.0, Eigen::Vector3d(1, 2, 3).normalized())
+          .toRotationMatrix();
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  T.topLeftCorner<3, 3>() = R;
+  T.topRightCorner<3, 1>() = centroid - R * centroid + c.registration.sim_error_mm;
+  return T;
 }
 
 double percentile(std::vector<double> v, double q) {
@@ -111,7 +128,19 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
        config.mirror.period_s},
       *pacer);
 
-  Compositor compositor(config, model, soi, soi_radius_mm, renderer.get(), step);
+  // The stored (machine-based) model pose: identity, the simulator's truth, unless
+  // the configuration displaces it so that tracking has an error to remove.
+  const Eigen::Matrix4d machine_pose = simulatedMachinePose(config, model);
+  std::unique_ptr<RegistrationTracker> tracker;
+  if (config.registration.tracking) {
+    TrackerParams tp;
+    tp.min_vessel_fraction = config.registration.min_vessel_fraction;
+    tp.max_from_machine_deg = config.registration.max_from_machine_deg;
+    tp.max_from_machine_mm = config.registration.max_from_machine_mm;
+    tracker = std::make_unique<RegistrationTracker>(model, machine_pose, tp);
+  }
+
+  Compositor compositor(config, model, soi, soi_radius_mm, renderer.get(), step, tracker.get(), machine_pose);
 
   // Created last, once everything that can fail at start-up has started.
   std::unique_ptr<Recorder> recorder;
@@ -183,6 +212,14 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
       {"wall_s", static_cast<double>(monotonicNowNs() - t_start) / kNsPerS},
       {"stopped_by_signal", stop.load()},
   };
+  if (tracker) {
+    const TrackerStats ts = tracker->stats();
+    const TrackedRegistration last = tracker->latest();
+    summary["registration"] = {{"submitted", ts.submitted}, {"superseded", ts.superseded}, {"skipped", ts.skipped},
+                               {"refined", ts.refined},     {"accepted", ts.accepted},     {"failed", ts.failed},
+                               {"last_status", toString(last.last_attempt.status)},
+                               {"last_reason", last.last_attempt.reason}};
+  }
   if (renderer) {
     const LayerRendererStats rs = renderer->stats();
     summary["layer"] = {{"renderer", renderer->eglInfo().gl_renderer}, {"requests", rs.requests},

@@ -6,5 +6,7 @@ target_link_libraries(carmd_drivers PUBLIC carmd_core PRIVATE PkgConfig::HIDAPI 
 
 # Driver areas under construction each keep their sources in one fragment (folded in here once done).
 foreach(area hid angulation v4l2)
-  include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
+  if(NOT area IN_LIST CARMD_SKIP_AREAS)
+    include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
+  endif()
 endforeach()

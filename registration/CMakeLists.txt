@@ -5,10 +5,13 @@ add_library(carmd_registration
   vessel_features.cpp
   refine.cpp
   global_search.cpp
+  tracker.cpp
 )
 target_link_libraries(carmd_registration PUBLIC carmd_core PRIVATE Ceres::ceres nlohmann_json::nlohmann_json ${OpenCV_LIBS}
                                          ZLIB::ZLIB EXPAT::EXPAT)
 target_include_directories(carmd_registration PRIVATE ${OpenCV_INCLUDE_DIRS})
 
 # The ITK intensity-based peer, built only where ITK is installed (folded in once done).
-include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake OPTIONAL)
+if(NOT "itk" IN_LIST CARMD_SKIP_AREAS)
+  include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake OPTIONAL)
+endif()

@@ -118,21 +118,25 @@ struct DistanceResidual {
   const PaddedMap& map;
 };
 
-// Depth prior: penalises the correction's translation along the central ray.
+// Depth prior: penalises the depth of the corrected model centroid along the
+// poorly observed axis, relative to an anchor (offset = axis . (centre - anchor)).
 struct DepthPrior {
-  DepthPrior(const Eigen::Vector3d& beam_dir, double w) : beam(beam_dir), weight(w) {}
+  DepthPrior(const Eigen::Vector3d& axis_dir, double anchor_offset_mm, double w)
+      : axis(axis_dir), offset(anchor_offset_mm), weight(w) {}
 
   template <typename T>
   bool operator()(const T* translation, T* residual) const {
-    residual[0] = weight * (beam.x() * translation[0] + beam.y() * translation[1] + beam.z() * translation[2]);
+    residual[0] =
+        weight * (axis.x() * translation[0] + axis.y() * translation[1] + axis.z() * translation[2] + offset);
     return true;
   }
 
-  static ceres::CostFunction* Create(const Eigen::Vector3d& beam_dir, double w) {
-    return new ceres::AutoDiffCostFunction<DepthPrior, 1, 3>(new DepthPrior(beam_dir, w));
+  static ceres::CostFunction* Create(const Eigen::Vector3d& axis_dir, double anchor_offset_mm, double w) {
+    return new ceres::AutoDiffCostFunction<DepthPrior, 1, 3>(new DepthPrior(axis_dir, anchor_offset_mm, w));
   }
 
-  Eigen::Vector3d beam;
+  Eigen::Vector3d axis;
+  double offset;
   double weight;
 };
 
@@ -255,7 +259,8 @@ struct LevelTerm {
 };
 
 LevelResult solveLevel(const std::vector<LevelTerm>& terms, const Eigen::Vector3d& centre,
-                       const std::optional<Eigen::Vector3d>& depth_axis, const RefineParams& params,
+                       const std::optional<Eigen::Vector3d>& depth_axis, double depth_offset_mm,
+                       const RefineParams& params,
                        bool translation_only, double* angle_axis, double* translation) {
   ceres::Problem problem;
   size_t n = 0;
@@ -268,7 +273,7 @@ LevelResult solveLevel(const std::vector<LevelTerm>& terms, const Eigen::Vector3
   }
   if (depth_axis) {
     const double w = scale * std::sqrt(static_cast<double>(n)) / params.depth_sigma_mm;
-    problem.AddResidualBlock(DepthPrior::Create(*depth_axis, w), nullptr, translation);
+    problem.AddResidualBlock(DepthPrior::Create(*depth_axis, depth_offset_mm, w), nullptr, translation);
   }
   if (translation_only) problem.SetParameterBlockConstant(angle_axis);
 
@@ -355,6 +360,13 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
   std::vector<LevelMaps> levels;
   for (const RegistrationView& v : views) levels.push_back(paddedLevels(v.maps, params.pad_slope, level_count));
   const std::optional<Eigen::Vector3d> depth_axis = poorlyObservedDepth(views, params.parallel_views_deg);
+  double depth_offset_mm = 0.0;
+  if (depth_axis && params.depth_anchor_pose && params.depth_anchor_pose->allFinite()) {
+    Eigen::Vector3d anchor = Eigen::Vector3d::Zero();
+    for (const Eigen::Vector3d& p : posedSample(model, *params.depth_anchor_pose, params.max_points)) anchor += p;
+    anchor /= static_cast<double>(pts.size());
+    depth_offset_mm = depth_axis->dot(centre - anchor);
+  }
 
   // Coarse to fine: the coarse maps' wider basins bring the pose close, the full-res
   // map finishes it. The coarsest level first solves the shift alone: a large
@@ -383,7 +395,8 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
         return failed(initial_pose, viewLabel(i, views.size()) + "model projects outside the image");
       terms.push_back({&used[i], &views[i].view, levels[i][stage.level].get()});
     }
-    last = solveLevel(terms, centre, depth_axis, params, stage.translation_only, angle_axis, translation);
+    last = solveLevel(terms, centre, depth_axis, depth_offset_mm, params, stage.translation_only, angle_axis,
+                      translation);
     iterations += last.iterations;
     if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);
   }

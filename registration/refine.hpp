@@ -4,6 +4,7 @@
 // X-ray views of the same static scene (distance-transform residuals, Ceres,
 // coarse-to-fine). One view needs a depth prior; several views fix the depth.
 #include <Eigen/Core>
+#include <optional>
 #include <span>
 #include <string>
 #include <vector>
@@ -37,6 +38,10 @@ struct RefineParams {
   // costs as much as every one of the N points lying 1 px off. dz is the
   // correction's translation along the mean beam.
   double depth_sigma_mm = 10.0;
+  // What the depth is held to: the model centroid's depth under this pose (e.g. the
+  // machine pose, so frame-to-frame tracking cannot random-walk along the beam);
+  // without it, the depth of the start pose.
+  std::optional<Eigen::Matrix4d> depth_anchor_pose;
   double parallel_views_deg = 10.0;
   double pad_slope = 1.0;            // distance growth per px outside the image (level px / level px)
   // Quality, on the full-res maps at the final pose (pooled over the views).

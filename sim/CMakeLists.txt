@@ -7,4 +7,6 @@ add_library(carmd_sim
 target_link_libraries(carmd_sim PUBLIC carmd_core)
 
 # Registration benchmark cases (folded in once done).
-include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
+if(NOT "regbench" IN_LIST CARMD_SKIP_AREAS)
+  include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
+endif()

@@ -35,5 +35,7 @@ gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e 
 
 # Driver test areas under construction (folded in here once done).
 foreach(area hid angulation v4l2 regbench itk)
-  include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
+  if(NOT area IN_LIST CARMD_SKIP_AREAS)
+    include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
+  endif()
 endforeach()

@@ -124,7 +124,12 @@ TEST_F(SimulatedRun, RecordedGeometryIsConsistentAndHitsTheGroundTruth) {
     const Matrix34d P = matrix<3, 4>(rec["P"]);
     ASSERT_LT((P - view.P).norm() / view.P.norm(), 1e-12);
     ASSERT_LT((vec3(rec["source_mm"]) - view.source).norm(), 1e-9);
-    ASSERT_LT((vec3(rec["soi_mm"]) - aneurysm).norm(), 1e-9);
+    // The spot of interest is the model's aneurysm, placed by the registered pose;
+    // the simulator's machine pose is the truth, so tracking stays within 0.5 mm.
+    ASSERT_LT((vec3(rec["soi_model_mm"]) - aneurysm).norm(), 1e-9);
+    const Eigen::Matrix4d pose = matrix<4, 4>(rec["registration"]["pose"]);
+    ASSERT_LT((vec3(rec["soi_mm"]) - (pose * aneurysm.homogeneous()).head<3>()).norm(), 1e-9);
+    ASSERT_LT((vec3(rec["soi_mm"]) - aneurysm).norm(), 0.5) << rec["registration"];
     // Step mode: every frame shows the EGL layer of its own scene.
     ASSERT_EQ(rec["layer"]["renderer"], "gl") << rec["layer"];
     ASSERT_TRUE(rec["layer"]["current"].get<bool>());
@@ -257,5 +262,50 @@ TEST(SimulatedRuns, AMovingCarmIsStaleAndTheGeometryFollowsIt) {
   }
   EXPECT_DOUBLE_EQ(recs.front()["angulation"]["primary_deg"].get<double>(), 30.0);
   EXPECT_DOUBLE_EQ(recs.back()["angulation"]["primary_deg"].get<double>(), -10.0);
+  fs::remove_all(dir);
+}
+
+// Tracking removes a known error of the stored model pose: the simulator's truth
+// is identity, the machine pose is 2 deg / 5 mm off, the shift across the default
+// view's beam (depth is held to the machine pose's: one view cannot see it). Step
+// mode waits for each frame's own refinement, so every record's pose was computed
+// on that frame.
+TEST(SimulatedTracking, RemovesAKnownPoseErrorFrameByFrame) {
+  const fs::path dir = freshDir("e2e-tracking");
+  const auto r = runCarmd("run --sim --pacing step --frames 12 --set overlay.renderer='\"cpu\"' "
+                          "--set registration.sim_error_deg=2 --set 'registration.sim_error_mm=[3.46,2.89,2.87]' "
+                          "--record " + dir.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto recs = readJsonl(dir / "frames.jsonl");
+  ASSERT_EQ(recs.size(), 12u);
+  const Eigen::Vector3d soi = vec3(recs.front()["soi_model_mm"]);
+  // mTRE over a cloud of targets around the spot of interest (the volume of interest).
+  const auto mtre = [&](const Eigen::Matrix4d& pose) {
+    double sum = 0;
+    int n = 0;
+    for (int dx = -1; dx <= 1; ++dx)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dz = -1; dz <= 1; ++dz, ++n) {
+          const Eigen::Vector3d x = soi + 15.0 * Eigen::Vector3d(dx, dy, dz);
+          sum += ((pose * x.homogeneous()).head<3>() - x).norm();
+        }
+    return sum / n;
+  };
+  double first = -1;
+  for (const auto& rec : recs) {
+    const json& reg = rec["registration"];
+    ASSERT_TRUE(reg["tracking"].get<bool>());
+    ASSERT_EQ(reg["status"], "ok") << reg;
+    ASSERT_EQ(reg["t_frame_ns"].get<std::int64_t>(), rec["t_capture_ns"].get<std::int64_t>()) << reg;
+    const double e = mtre(matrix<4, 4>(reg["pose"]));
+    if (first < 0) first = e;
+  }
+  const double last = mtre(matrix<4, 4>(recs.back()["registration"]["pose"]));
+  EXPECT_LT(first, 2.5);  // the first frame already removes most of the error
+  EXPECT_LT(last, 1.0) << recs.back()["registration"];
+  const json s = readJson(dir / "summary.json");
+  EXPECT_EQ(s["registration"]["refined"].get<int>(), 12);
+  EXPECT_EQ(s["registration"]["accepted"].get<int>(), 12);
+  EXPECT_EQ(s["registration"]["superseded"].get<int>(), 0);  // step mode: one frame at a time
   fs::remove_all(dir);
 }

@@ -278,3 +278,36 @@ TEST(Geometry, ImpossibleGeometryIsRefusedByName) {
   EXPECT_NE(message(angles(0, 0), empty).find("width"), std::string::npos);
   EXPECT_EQ(message(angles(0, 0), d), "accepted");
 }
+
+namespace carmd {
+namespace {
+
+// A registered model is drawn through the view expressed in the model's frame: the
+// same pixels and depths as posing the points, over random views and rigid poses.
+TEST(Geometry, ViewInModelFrameProjectsLikePosingThePoints) {
+  std::mt19937_64 rng(4242);
+  std::uniform_real_distribution<double> unit(-1, 1), angle(-3.1, 3.1), shift(-80, 80);
+  for (int trial = 0; trial < 200; ++trial) {
+    const RandomCase c = randomCase(rng);
+    const CarmView view = makeCarmView(c.angulation, c.detector);
+    Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+    T.topLeftCorner<3, 3>() =
+        Eigen::AngleAxisd(angle(rng), Eigen::Vector3d(unit(rng), unit(rng), unit(rng)).normalized()).toRotationMatrix();
+    T.topRightCorner<3, 1>() = Eigen::Vector3d(shift(rng), shift(rng), shift(rng));
+    const CarmView in_model = viewInModelFrame(view, T);
+    EXPECT_NEAR(in_model.R.determinant(), 1.0, 1e-9);
+    for (int k = 0; k < 10; ++k) {
+      // A model point that lands between source and detector once posed.
+      const Eigen::Vector3d posed = view.isocenter + 60.0 * Eigen::Vector3d(unit(rng), unit(rng), unit(rng));
+      const Eigen::Vector3d x = T.topLeftCorner<3, 3>().transpose() * (posed - T.topRightCorner<3, 1>());
+      EXPECT_LT((in_model.project(x) - view.project(posed)).norm(), 1e-6);
+      EXPECT_NEAR(in_model.depth(x), view.depth(posed), 1e-6);
+    }
+    const Eigen::Vector3d detector_posed =
+        T.topLeftCorner<3, 3>() * in_model.detectorPoint(10, 20) + T.topRightCorner<3, 1>();
+    EXPECT_LT((detector_posed - view.detectorPoint(10, 20)).norm(), 1e-6);
+  }
+}
+
+}  // namespace
+}  // namespace carmd

@@ -13,6 +13,7 @@
 #include <string>
 
 #include "registration/refine.hpp"
+#include "registration/tracker.hpp"
 #include "registration/vessel_features.hpp"
 #include "sim/fluoro.hpp"
 #include "sim/phantom.hpp"
@@ -179,6 +180,83 @@ TEST(RefineSingleView, NaNPoseFails) {
   const RegistrationRecord rec = refineSingleView(w.model, w.view, w.clean_maps, initial);
   EXPECT_EQ(rec.status, RegistrationStatus::Failed);
   EXPECT_NE(rec.reason.find("NaN"), std::string::npos) << rec.reason;
+}
+
+
+Frame frameOf(const GreyImage& image, TimeNs t) {
+  Frame f;
+  f.image = image;
+  f.t_capture_ns = t;
+  return f;
+}
+
+// Multi-view: two views of the same scene fix the depth, so a shift along one
+// view's beam (which that view alone barely sees) is recovered without a prior.
+TEST(RefineViews, TwoViewsRecoverADepthShiftOneViewCannotSee) {
+  const World& w = world();
+  sim::FluoroSimulator fluoro(sim::voxelize(w.phantom, 0.5, Eigen::Vector3d::Zero(), 256), sim::FluoroParams{});
+  const CarmView side = makeCarmView(Angulation{-40, 0, 1000, 750}, Detector::centered(512, 512, 0.3));
+  const RegistrationView views[2] = {{w.view, w.clean_maps}, {side, computeFeatureMaps(fluoro.exposeNoiseFree(side))}};
+  Eigen::Matrix4d initial = Eigen::Matrix4d::Identity();
+  initial.topRightCorner<3, 1>() = 8.0 * w.view.beam;
+  const RefineResult joint = refineViews(w.model, views, initial);
+  ASSERT_NE(joint.record.status, RegistrationStatus::Failed) << joint.record.reason;
+  EXPECT_FALSE(joint.depth_prior);
+  const Eigen::Vector3d joint_shift = joint.record.pose.topRightCorner<3, 1>();
+  EXPECT_LT(joint_shift.norm(), 0.5);
+  ASSERT_EQ(joint.views.size(), 2u);
+  for (const ViewFit& f : joint.views) EXPECT_LT(f.mean_inlier_px, 1.0);
+  // The first view alone keeps (most of) the shift: its prior holds the start depth.
+  const RefineResult single = refineViews(w.model, std::span(views, 1), initial);
+  EXPECT_TRUE(single.depth_prior);
+  const Eigen::Vector3d single_shift = single.record.pose.topRightCorner<3, 1>();
+  EXPECT_GT(std::abs(w.view.beam.dot(single_shift)), 4.0);
+}
+
+// The tracker: skips frames without vessels, never lets a failed refinement move
+// the pose, and refines a perturbed start towards the truth.
+TEST(RegistrationTracker, SkipsEmptyFramesKeepsThePoseOnFailureAndRefines) {
+  const World& w = world();
+  std::mt19937 rng(5);
+  const Eigen::Matrix4d machine = perturbation(rng, w, 2.0, 3.0);
+  RegistrationTracker tracker(w.model, machine);
+  EXPECT_EQ(tracker.latest().shown.status, RegistrationStatus::Machine);
+
+  GreyImage flat(512, 512, 8);
+  std::fill(flat.pixels.begin(), flat.pixels.end(), std::uint16_t{128});
+  tracker.submit(frameOf(flat, 1000), w.view);
+  auto r = tracker.waitFor(1000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(tracker.stats().skipped, 1u);
+  EXPECT_EQ(r->shown.pose, machine);
+
+  // A view that does not see the model: the refinement fails, the pose stays.
+  const CarmView away = makeCarmView(Angulation{30, 15, 1000, 750, Eigen::Vector3d(0, 0, 400)}, w.view.detector);
+  tracker.submit(frameOf(w.clean, 2000), away);
+  r = tracker.waitFor(2000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->last_attempt.status, RegistrationStatus::Failed);
+  EXPECT_EQ(r->shown.pose, machine);
+  EXPECT_EQ(r->shown.status, RegistrationStatus::Machine);
+
+  tracker.submit(frameOf(w.clean, 3000), w.view);
+  r = tracker.waitFor(3000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->last_attempt.status, RegistrationStatus::Ok) << r->last_attempt.reason;
+  EXPECT_EQ(r->shown.t_frame_ns, 3000);
+  EXPECT_LT(meanReprojectionPx(w, r->shown.pose), 0.5 * meanReprojectionPx(w, machine));
+}
+
+// submit() never waits for the worker: a burst is absorbed, older frames superseded.
+TEST(RegistrationTracker, ABurstOfFramesIsSupersededNotQueued) {
+  const World& w = world();
+  RegistrationTracker tracker(w.model, Eigen::Matrix4d::Identity());
+  for (int k = 1; k <= 30; ++k) tracker.submit(frameOf(w.clean, k), w.view);
+  ASSERT_TRUE(tracker.waitFor(30, std::chrono::seconds(30)));
+  const TrackerStats s = tracker.stats();
+  EXPECT_EQ(s.submitted, 30u);
+  EXPECT_GT(s.superseded, 0u);
+  EXPECT_EQ(s.refined + s.skipped + s.superseded, 30u);
 }
 
 }  // namespace

@@ -1,0 +1,102 @@
+#pragma once
+// Per-frame registration on a worker thread: each new frame (its view from the
+// angulation valid at capture) is refined from the last accepted pose; the frame
+// path only hands frames over and reads the newest result, so it never waits
+// (step mode may wait for a frame's own result to stay deterministic). Frames
+// without enough vessel signal are skipped. A failed refinement never replaces
+// the pose: the last accepted one (or the machine pose) stays, and the result
+// says so.
+#include <Eigen/Core>
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "core/geometry.hpp"
+#include "core/image.hpp"
+#include "core/vessel_model.hpp"
+#include "registration/refine.hpp"
+#include "registration/registration.hpp"
+#include "registration/vessel_features.hpp"
+
+namespace carmd {
+
+struct TrackerParams {
+  // Depth held to the machine pose's within ~2 mm: a single view sees depth only as
+  // a 0.13 %/mm change of magnification, so per-frame noise would otherwise move it.
+  RefineParams refine = [] {
+    RefineParams p;
+    p.depth_sigma_mm = 2.0;
+    return p;
+  }();
+  FeatureParams features;
+  // Frames whose centreline pixels are fewer than this fraction of the field are
+  // not contrast-filled enough to refine on (skipped, counted).
+  double min_vessel_fraction = 2e-3;
+  // An accepted pose further than this from the machine pose is a drift, not a
+  // registration: treated as failed.
+  double max_from_machine_deg = 15.0;
+  double max_from_machine_mm = 30.0;
+};
+
+struct TrackerStats {
+  std::uint64_t submitted = 0;
+  std::uint64_t superseded = 0;  // replaced by a newer frame before the worker took it
+  std::uint64_t skipped = 0;     // not enough vessel signal
+  std::uint64_t refined = 0;     // refinements run
+  std::uint64_t accepted = 0;    // Ok or Weak
+  std::uint64_t failed = 0;
+};
+
+// What the overlay of a frame uses.
+struct TrackedRegistration {
+  RegistrationRecord shown;        // the pose drawn: newest accepted result, else the machine pose
+  RegistrationRecord last_attempt;  // the newest refinement (Machine when none yet), its reason if it failed
+  double refine_ms = 0.0;          // of the last attempt, features included
+  TimeNs t_done_ns = 0;            // when the last attempt finished
+  std::uint64_t processed = 0;     // frames the worker has finished (refined or skipped)
+  TimeNs t_last_processed_ns = 0;  // capture time of the newest frame the worker finished
+};
+
+class RegistrationTracker {
+ public:
+  // `model` must outlive the tracker. `machine_pose`: model -> patient from the
+  // stored registration, the start and the fallback.
+  RegistrationTracker(const VesselModel& model, const Eigen::Matrix4d& machine_pose, TrackerParams params = {});
+  ~RegistrationTracker();
+  RegistrationTracker(const RegistrationTracker&) = delete;
+  RegistrationTracker& operator=(const RegistrationTracker&) = delete;
+
+  // Never blocks on the worker: a frame still waiting is replaced (counted).
+  void submit(const Frame& frame, const CarmView& view);
+  TrackedRegistration latest() const;
+  // Waits until the frame captured at t_frame_ns (or a later one) has been processed.
+  std::optional<TrackedRegistration> waitFor(TimeNs t_frame_ns, std::chrono::milliseconds timeout) const;
+  TrackerStats stats() const;
+
+ private:
+  struct Job {
+    GreyImage image;
+    TimeNs t_capture_ns = 0;
+    CarmView view;
+  };
+  void work();
+  RegistrationRecord process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms, bool& skipped);
+
+  const VesselModel& model_;
+  const Eigen::Matrix4d machine_pose_;
+  TrackerParams params_;
+
+  mutable std::mutex mutex_;
+  mutable std::condition_variable changed_;
+  std::optional<Job> pending_;
+  bool stopping_ = false;
+  TrackedRegistration latest_;
+  TrackerStats stats_;
+  std::thread worker_;  // last: starts once everything above exists
+};
+
+}  // namespace carmd
