@@ -19,6 +19,11 @@ packages=(
   libexpat1-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev
+  # hardware-in-the-loop VM (tests/vm/): qemu boots Debian's own kernel (fetched
+  # with apt-get download, unpacked with dpkg -x, never installed here) from a
+  # busybox initramfs; kmod's depmod/modprobe resolve its modules; cpio packs it;
+  # xz/zstd unpack compressed modules; libelf1 runs kbuild's objtool for v4l2loopback
+  qemu-system-x86 busybox-static kmod cpio xz-utils zstd libelf1
 )
 
 missing=()

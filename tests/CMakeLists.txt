@@ -33,8 +33,44 @@ target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carm
 add_dependencies(carmd_e2e_tests carmd)
 gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
 
-# Driver test areas under construction (folded in here once done).
-foreach(area hid angulation v4l2 regbench itk)
+# C-arm angulation protocol and links (drivers/angulation_*): golden frames, deframer
+# robustness, and real pseudo-terminal and loopback UDP links.
+add_executable(carmd_angulation_tests test_angulation_link.cpp)
+# openpty lives in libutil on glibc < 2.34 (in libc proper since); linking it is harmless.
+target_link_libraries(carmd_angulation_tests PRIVATE carmd_drivers carmd_core GTest::gtest_main util)
+gtest_discover_tests(carmd_angulation_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
+# HID mirror-control driver tests on the real descriptors and recording in shared/data/hid.
+add_executable(carmd_hid_tests test_hid.cpp)
+target_link_libraries(carmd_hid_tests PRIVATE carmd_drivers carmd_core GTest::gtest_main nlohmann_json::nlohmann_json)
+target_compile_definitions(carmd_hid_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+gtest_discover_tests(carmd_hid_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
+# V4L2 capture/output drivers: host unit tests, guest tests and the HIL VM.
+
+# Everything testable without a device (label unit).
+add_executable(carmd_v4l2_tests test_v4l2.cpp)
+target_compile_definitions(carmd_v4l2_tests PRIVATE CARMD_V4L2_UNIT_TESTS)
+target_link_libraries(carmd_v4l2_tests PRIVATE carmd_core carmd_drivers GTest::gtest_main ${OpenCV_LIBS})
+gtest_discover_tests(carmd_v4l2_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
+# Real kernel devices (vivid, v4l2loopback): label hil-guest, run inside the VM
+# by the hil test below; on any other machine each test skips saying why.
+add_executable(carmd_hil_tests test_v4l2.cpp)
+target_compile_definitions(carmd_hil_tests PRIVATE CARMD_V4L2_HIL_TESTS)
+target_link_libraries(carmd_hil_tests PRIVATE carmd_core carmd_drivers GTest::gtest_main ${OpenCV_LIBS})
+gtest_discover_tests(carmd_hil_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
+
+# The HIL VM: boots Debian's kernel in qemu over this build dir and runs every
+# test labelled hil-guest there (other areas add theirs by that label alone).
+# 77 = skipped (no qemu, no kernel packages, no download), with the reason.
+add_test(NAME hil_vm
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/vm/run-hil.sh --build-dir ${CMAKE_BINARY_DIR}
+          --cache ${CMAKE_BINARY_DIR}/vm-cache --timeout 1500)
+set_tests_properties(hil_vm PROPERTIES LABELS hil SKIP_RETURN_CODE 77 TIMEOUT 1800 RUN_SERIAL TRUE)
+
+# Test areas under construction (folded in here once done).
+foreach(area regbench itk hilguest)
   if(NOT area IN_LIST CARMD_SKIP_AREAS)
     include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
   endif()

@@ -1,0 +1,357 @@
+#include "drivers/v4l2_output.hpp"
+
+#include <fcntl.h>
+#include <linux/videodev2.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <cmath>
+#include <opencv2/core/mat.hpp>
+
+#include "drivers/v4l2_capture.hpp"
+
+namespace carmd::drivers {
+
+using v4l2_detail::errnoText;
+using v4l2_detail::fixedString;
+using v4l2_detail::xioctl;
+
+std::uint32_t fourccOf(OutputPixelFormat format) {
+  switch (format) {
+    case OutputPixelFormat::Grey: return V4L2_PIX_FMT_GREY;
+    case OutputPixelFormat::Yuyv: return V4L2_PIX_FMT_YUYV;
+    case OutputPixelFormat::Rgb24: return V4L2_PIX_FMT_RGB24;
+    case OutputPixelFormat::Bgr24: return V4L2_PIX_FMT_BGR24;
+  }
+  return 0;
+}
+
+std::string_view toString(OutputPixelFormat format) {
+  switch (format) {
+    case OutputPixelFormat::Grey: return "GREY";
+    case OutputPixelFormat::Yuyv: return "YUYV";
+    case OutputPixelFormat::Rgb24: return "RGB3";
+    case OutputPixelFormat::Bgr24: return "BGR3";
+  }
+  return "?";
+}
+
+std::optional<OutputPixelFormat> parseOutputPixelFormat(std::string_view text) {
+  std::string upper(text);
+  for (auto& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+  if (upper == "RGB24") return OutputPixelFormat::Rgb24;
+  if (upper == "BGR24") return OutputPixelFormat::Bgr24;
+  for (auto f : {OutputPixelFormat::Grey, OutputPixelFormat::Yuyv, OutputPixelFormat::Rgb24, OutputPixelFormat::Bgr24})
+    if (toString(f) == upper) return f;
+  return std::nullopt;
+}
+
+int bytesPerPixel(OutputPixelFormat format) {
+  switch (format) {
+    case OutputPixelFormat::Grey: return 1;
+    case OutputPixelFormat::Yuyv: return 2;
+    default: return 3;
+  }
+}
+
+std::string_view toString(OutputState state) {
+  switch (state) {
+    case OutputState::Ready: return "ready";
+    case OutputState::DeviceLost: return "device-lost";
+    case OutputState::Stopped: return "stopped";
+  }
+  return "?";
+}
+
+namespace {
+
+// BT.601 in integers (weights sum to 256): the luma a grey output must show.
+std::uint8_t luma(int b, int g, int r) { return static_cast<std::uint8_t>((29 * b + 150 * g + 77 * r + 128) >> 8); }
+
+std::uint8_t clampByte(int v) { return static_cast<std::uint8_t>(std::clamp(v, 0, 255)); }
+
+}  // namespace
+
+std::vector<std::uint8_t> convertForOutput(OutputPixelFormat format, const std::uint8_t* pixels, int channels,
+                                           int width, int height, std::size_t stride) {
+  if (!pixels || (channels != 1 && channels != 3) || width <= 0 || height <= 0 ||
+      stride < static_cast<std::size_t>(width) * channels)
+    return {};
+  if (format == OutputPixelFormat::Yuyv && width % 2 != 0) return {};  // YUYV pairs pixels
+  const std::size_t out_row = static_cast<std::size_t>(width) * bytesPerPixel(format);
+  std::vector<std::uint8_t> out(out_row * height);
+  for (int r = 0; r < height; ++r) {
+    const std::uint8_t* src = pixels + stride * static_cast<std::size_t>(r);
+    std::uint8_t* dst = out.data() + out_row * static_cast<std::size_t>(r);
+    if (channels == 1) {
+      switch (format) {
+        case OutputPixelFormat::Grey:
+          std::copy(src, src + width, dst);
+          break;
+        case OutputPixelFormat::Yuyv:  // grey: chroma neutral
+          for (int c = 0; c < width; ++c) {
+            dst[2 * c] = src[c];
+            dst[2 * c + 1] = 128;
+          }
+          break;
+        default:
+          for (int c = 0; c < width; ++c) dst[3 * c] = dst[3 * c + 1] = dst[3 * c + 2] = src[c];
+          break;
+      }
+      continue;
+    }
+    switch (format) {
+      case OutputPixelFormat::Grey:
+        for (int c = 0; c < width; ++c) dst[c] = luma(src[3 * c], src[3 * c + 1], src[3 * c + 2]);
+        break;
+      case OutputPixelFormat::Bgr24:
+        std::copy(src, src + 3 * width, dst);
+        break;
+      case OutputPixelFormat::Rgb24:
+        for (int c = 0; c < width; ++c) {
+          dst[3 * c] = src[3 * c + 2];
+          dst[3 * c + 1] = src[3 * c + 1];
+          dst[3 * c + 2] = src[3 * c];
+        }
+        break;
+      case OutputPixelFormat::Yuyv:
+        // Full-range BT.601; chroma is the mean of the pair's two pixels.
+        for (int c = 0; c < width; c += 2) {
+          const std::uint8_t* p0 = src + 3 * c;
+          const std::uint8_t* p1 = p0 + 3;
+          const int y0 = luma(p0[0], p0[1], p0[2]);
+          const int y1 = luma(p1[0], p1[1], p1[2]);
+          const int b = (p0[0] + p1[0] + 1) / 2, red = (p0[2] + p1[2] + 1) / 2;
+          const int y = (y0 + y1 + 1) / 2;
+          const int u = 128 + static_cast<int>(std::lround((b - y) * 0.564));
+          const int v = 128 + static_cast<int>(std::lround((red - y) * 0.713));
+          dst[2 * c] = static_cast<std::uint8_t>(y0);
+          dst[2 * c + 1] = clampByte(u);
+          dst[2 * c + 2] = static_cast<std::uint8_t>(y1);
+          dst[2 * c + 3] = clampByte(v);
+        }
+        break;
+    }
+  }
+  return out;
+}
+
+// ---- the device ---------------------------------------------------------------
+
+namespace {
+
+bool isOutputNode(const v4l2_capability& cap) {
+  const std::uint32_t caps = (cap.capabilities & V4L2_CAP_DEVICE_CAPS) ? cap.device_caps : cap.capabilities;
+  return (caps & V4L2_CAP_VIDEO_OUTPUT) != 0;
+}
+
+}  // namespace
+
+struct V4l2OutputSink::Device {
+  int fd = -1;
+  V4l2OutputFormat format;
+
+  Device() = default;
+  Device(const Device&) = delete;
+  Device& operator=(const Device&) = delete;
+  ~Device() {
+    if (fd >= 0) ::close(fd);
+  }
+  std::size_t frameBytes() const { return static_cast<std::size_t>(format.bytes_per_line) * format.height; }
+
+  static std::unique_ptr<Device> open(const V4l2OutputOptions& options) {
+    auto dev = std::make_unique<Device>();
+    V4l2OutputFormat& f = dev->format;
+    f.path = v4l2_detail::resolveNode(options.device, V4L2_CAP_VIDEO_OUTPUT, "output");
+    const auto fail = [&](const std::string& what, int err) {
+      throw V4l2Error("V4L2 output " + f.path + ": " + what + ": " + errnoText(err));
+    };
+    // Non-blocking: a device that is not ready answers EAGAIN, it never stalls us.
+    dev->fd = ::open(f.path.c_str(), O_RDWR | O_NONBLOCK | O_CLOEXEC);
+    if (dev->fd < 0) fail("cannot open", errno);
+    v4l2_capability cap{};
+    if (xioctl(dev->fd, VIDIOC_QUERYCAP, &cap) != 0) fail("VIDIOC_QUERYCAP (not a V4L2 device?)", errno);
+    f.card = fixedString(cap.card, sizeof cap.card);
+    f.driver = fixedString(cap.driver, sizeof cap.driver);
+    if (!isOutputNode(cap)) throw V4l2Error("V4L2 output " + f.path + " (\"" + f.card + "\"): not an output node");
+    const std::uint32_t caps = (cap.capabilities & V4L2_CAP_DEVICE_CAPS) ? cap.device_caps : cap.capabilities;
+    if (!(caps & V4L2_CAP_READWRITE))
+      throw V4l2Error("V4L2 output " + f.path + " (\"" + f.card + "\"): does not take write()");
+
+    const int bpp = bytesPerPixel(options.format);
+    v4l2_format fmt{};
+    fmt.type = V4L2_BUF_TYPE_VIDEO_OUTPUT;
+    fmt.fmt.pix.width = static_cast<std::uint32_t>(options.width);
+    fmt.fmt.pix.height = static_cast<std::uint32_t>(options.height);
+    fmt.fmt.pix.pixelformat = fourccOf(options.format);
+    fmt.fmt.pix.field = V4L2_FIELD_NONE;
+    fmt.fmt.pix.bytesperline = static_cast<std::uint32_t>(options.width * bpp);
+    fmt.fmt.pix.sizeimage = static_cast<std::uint32_t>(options.width * bpp * options.height);
+    fmt.fmt.pix.colorspace = V4L2_COLORSPACE_SRGB;
+    if (xioctl(dev->fd, VIDIOC_S_FMT, &fmt) != 0) fail("VIDIOC_S_FMT " + std::string(toString(options.format)), errno);
+    // We convert into exactly this layout, so it must be what we asked for.
+    if (fmt.fmt.pix.pixelformat != fourccOf(options.format) ||
+        static_cast<int>(fmt.fmt.pix.width) != options.width || static_cast<int>(fmt.fmt.pix.height) != options.height)
+      throw V4l2Error("V4L2 output " + f.path + ": asked for " + std::string(toString(options.format)) + " " +
+                      std::to_string(options.width) + "x" + std::to_string(options.height) + ", the driver set " +
+                      fourccText(fmt.fmt.pix.pixelformat) + " " + std::to_string(fmt.fmt.pix.width) + "x" +
+                      std::to_string(fmt.fmt.pix.height));
+    f.format = options.format;
+    f.width = options.width;
+    f.height = options.height;
+    f.bytes_per_line = std::max<std::uint32_t>(fmt.fmt.pix.bytesperline, static_cast<std::uint32_t>(options.width * bpp));
+    f.size_image = fmt.fmt.pix.sizeimage;
+
+    if (options.fps > 0) {
+      v4l2_streamparm parm{};
+      parm.type = V4L2_BUF_TYPE_VIDEO_OUTPUT;
+      parm.parm.output.timeperframe.numerator = 1000;
+      parm.parm.output.timeperframe.denominator = static_cast<std::uint32_t>(std::lround(options.fps * 1000.0));
+      xioctl(dev->fd, VIDIOC_S_PARM, &parm);  // advisory: a node without it still takes frames
+    }
+    return dev;
+  }
+};
+
+V4l2OutputSink::V4l2OutputSink(V4l2OutputOptions options)
+    : options_(std::move(options)), device_(Device::open(options_)), format_(device_->format),
+      writer_([this] { writerLoop(); }) {}
+
+V4l2OutputSink::~V4l2OutputSink() {
+  pending_.close();
+  if (writer_.joinable()) writer_.join();
+  state_ = OutputState::Stopped;
+}
+
+OutputCounters V4l2OutputSink::counters() const {
+  OutputCounters c;
+  c.submitted = counters_.submitted.load();
+  c.written = counters_.written.load();
+  c.superseded = pending_.counters().dropped;
+  c.not_ready = counters_.not_ready.load();
+  c.rejected = counters_.rejected.load();
+  c.errors = counters_.errors.load();
+  c.reopens = counters_.reopens.load();
+  return c;
+}
+
+V4l2OutputFormat V4l2OutputSink::format() const {
+  std::lock_guard lock(info_mutex_);
+  return format_;
+}
+
+std::string V4l2OutputSink::lastError() const {
+  std::lock_guard lock(info_mutex_);
+  return last_error_;
+}
+
+void V4l2OutputSink::setError(std::string message) {
+  std::lock_guard lock(info_mutex_);
+  last_error_ = std::move(message);
+}
+
+bool V4l2OutputSink::submitPacked(std::vector<std::uint8_t> frame) {
+  if (frame.empty()) {
+    ++counters_.rejected;
+    return false;
+  }
+  ++counters_.submitted;
+  pending_.publish(std::move(frame));
+  return true;
+}
+
+bool V4l2OutputSink::submit(const cv::Mat& image) {
+  const bool fits = (image.type() == CV_8UC1 || image.type() == CV_8UC3) && image.cols == options_.width &&
+                    image.rows == options_.height;
+  if (!fits) {
+    ++counters_.rejected;
+    return false;
+  }
+  return submitPacked(convertForOutput(options_.format, image.ptr<std::uint8_t>(0), image.channels(), image.cols,
+                                       image.rows, image.step[0]));
+}
+
+bool V4l2OutputSink::submit(const GreyImage& image) {
+  if (image.width != options_.width || image.height != options_.height ||
+      image.pixels.size() != static_cast<std::size_t>(image.width) * image.height) {
+    ++counters_.rejected;
+    return false;
+  }
+  const int shift = std::max(0, image.bits - 8);
+  std::vector<std::uint8_t> grey(image.pixels.size());
+  std::transform(image.pixels.begin(), image.pixels.end(), grey.begin(),
+                 [shift](std::uint16_t v) { return static_cast<std::uint8_t>(std::min<int>(v >> shift, 255)); });
+  return submitPacked(convertForOutput(options_.format, grey.data(), 1, image.width, image.height,
+                                       static_cast<std::size_t>(image.width)));
+}
+
+void V4l2OutputSink::writerLoop() {
+  TimeNs backoff = options_.reopen_backoff_min_ns;
+  TimeNs next_reopen_ns = 0;
+  for (;;) {
+    // Short waits so a lost device is retried even when no frame comes.
+    auto frame = pending_.waitTake(std::chrono::milliseconds(50));
+    if (!frame && pending_.closed()) break;
+
+    if (!device_ && monotonicNowNs() >= next_reopen_ns) {
+      try {
+        device_ = Device::open(options_);
+        {
+          std::lock_guard lock(info_mutex_);
+          format_ = device_->format;
+        }
+        ++counters_.reopens;
+        backoff = options_.reopen_backoff_min_ns;
+        state_ = OutputState::Ready;
+      } catch (const V4l2Error& e) {
+        setError(e.what());
+        next_reopen_ns = monotonicNowNs() + backoff;
+        backoff = std::min(backoff * 2, options_.reopen_backoff_max_ns);
+      }
+    }
+    if (!frame) continue;
+    if (!device_) {
+      ++counters_.not_ready;
+      continue;
+    }
+
+    // The device's row stride may exceed ours: pad rows when it does.
+    const std::size_t want = device_->frameBytes();
+    if (frame->size() != want) {
+      const std::size_t row = static_cast<std::size_t>(device_->format.width) * bytesPerPixel(device_->format.format);
+      std::vector<std::uint8_t> padded(want, 0);
+      for (int r = 0; r < device_->format.height; ++r)
+        std::copy_n(frame->data() + row * r, row, padded.data() + device_->format.bytes_per_line * r);
+      frame->swap(padded);
+    }
+    ssize_t n;
+    do {
+      n = ::write(device_->fd, frame->data(), frame->size());
+    } while (n < 0 && errno == EINTR);
+    if (n == static_cast<ssize_t>(frame->size())) {
+      ++counters_.written;
+      continue;
+    }
+    if (n < 0 && errno == EAGAIN) {
+      ++counters_.not_ready;
+      continue;
+    }
+    const int err = errno;
+    ++counters_.errors;
+    if (n >= 0) {
+      setError("V4L2 output " + device_->format.path + ": short write " + std::to_string(n) + " of " +
+               std::to_string(frame->size()) + " bytes");
+      continue;
+    }
+    // Gone or broken: close and reopen with backoff.
+    setError("V4L2 output " + device_->format.path + ": write: " + errnoText(err));
+    device_.reset();
+    state_ = OutputState::DeviceLost;
+    next_reopen_ns = monotonicNowNs() + backoff;
+  }
+  state_ = OutputState::Stopped;
+}
+
+}  // namespace carmd::drivers
