@@ -16,6 +16,10 @@
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
 #include "render/volume_io.hpp"
+#include "drivers/hid_describe.hpp"
+#include "drivers/hid_descriptor.hpp"
+#include "drivers/hid_recording.hpp"
+#include "drivers/hid_source.hpp"
 #include "drivers/xa_run.hpp"
 
 namespace {
@@ -132,6 +136,17 @@ int main(int argc, char** argv) {
   reg_cmd->add_option("--start", reg.start, "auto (machine, else global search) | machine | search");
   reg_cmd->add_flag("--json", reg_json, "JSON report on stdout (default: text)");
 
+  // carmd hid describe
+  std::string hid_path;
+  bool hid_json = false;
+  auto* hid_cmd = app.add_subcommand("hid", "HID mirror controllers");
+  hid_cmd->require_subcommand(1);
+  auto* hid_describe_cmd =
+      hid_cmd->add_subcommand("describe", "Parsed controls of a HID report descriptor (.bin, hid-recorder file or /dev/hidrawN)");
+  hid_describe_cmd->add_option("source", hid_path, "Descriptor bytes, hid-recorder file (its R: line) or hidraw node")
+      ->required();
+  hid_describe_cmd->add_flag("--json", hid_json, "JSON (default: text)");
+
   // carmd geometry
   GeometryFlags geo;
   auto* geo_cmd = app.add_subcommand("geometry", "Print the C-arm view (source, detector frame, P) for an angulation");
@@ -171,6 +186,11 @@ int main(int argc, char** argv) {
     if (*render_cmd) return commandRender(render);
     if (*xa_info_cmd) return commandXaInfo(xa_path, xa_frames_only);
     if (*geo_cmd) return commandGeometry(geo);
+    if (*hid_describe_cmd) {
+      const nlohmann::json d = drivers::describeHid(hid_path);
+      std::cout << (hid_json ? d.dump(2) + "\n" : drivers::renderHidDescription(d));
+      return 0;
+    }
     if (*reg_cmd) {
       const nlohmann::json report = registerXa(reg);
       std::cout << (reg_json ? report.dump(2) + "\n" : registerReportText(report));
@@ -191,6 +211,15 @@ int main(int argc, char** argv) {
     return 1;
   } catch (const drivers::XaError& e) {
     std::cerr << "carmd: xa: " << e.what() << "\n";
+    return 2;
+  } catch (const drivers::HidDescriptorError& e) {
+    std::cerr << "carmd: hid: " << e.what() << "\n";
+    return 2;
+  } catch (const drivers::HidRecordingError& e) {
+    std::cerr << "carmd: hid: " << e.what() << "\n";
+    return 2;
+  } catch (const drivers::HidDeviceError& e) {
+    std::cerr << "carmd: hid: " << e.what() << "\n";
     return 2;
   } catch (const VolumeError& e) {
     std::cerr << "carmd: volume: " << e.what() << "\n";

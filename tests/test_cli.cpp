@@ -283,3 +283,27 @@ TEST(Cli, XaInfoReportsARealRunAndRefusesUnknownGeometry) {
   ASSERT_EQ(frames.exit_code, 0) << frames.output;
   EXPECT_EQ(nlohmann::json::parse(frames.output)["width"].get<int>(), 1024);
 }
+
+// A bench tester adds a device from its descriptor: the real shared descriptors
+// list their controls; a file that is not a descriptor is refused naming it.
+TEST(Cli, HidDescribeListsTheControlsOfTheSharedDescriptors) {
+  const std::string hid = std::string(CARMD_SHARED_DATA) + "/hid/";
+  const auto mouse = runCarmd("hid describe --json " + hid + "ms_3button_mouse_intellieye_045e_0040.rdesc.bin");
+  ASSERT_EQ(mouse.exit_code, 0) << mouse.output;
+  const nlohmann::json m = nlohmann::json::parse(mouse.output);
+  EXPECT_EQ(m["class"], "mouse");
+  const std::string text = m.dump();
+  for (const char* usage : {"Button 1", "\"X\"", "\"Y\"", "Wheel"}) EXPECT_NE(text.find(usage), std::string::npos) << usage;
+
+  const auto receiver = runCarmd("hid describe " + hid + "ms_nano_transceiver_v2_wireless_045e_0745_if1.rdesc.bin");
+  ASSERT_EQ(receiver.exit_code, 0) << receiver.output;
+  EXPECT_NE(receiver.output.find("Consumer"), std::string::npos) << receiver.output;
+  EXPECT_NE(receiver.output.find("0x1A"), std::string::npos) << receiver.output;  // a report ID
+
+  const auto recording = runCarmd("hid describe --json " + hid + "contour_rollermouse_red_0b33_1004.hid");
+  ASSERT_EQ(recording.exit_code, 0) << recording.output;
+
+  const auto bad = runCarmd("hid describe /etc/hostname");
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_NE(bad.output.find("/etc/hostname"), std::string::npos) << bad.output;
+}
