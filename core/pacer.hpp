@@ -3,6 +3,7 @@
 // monotonic wall clock; StepClock is a virtual clock advanced by the pipeline, so
 // a run is as fast as the machine allows and the same on every run (tests).
 #include <condition_variable>
+#include <cstdint>
 #include <set>
 #include <mutex>
 
@@ -64,6 +65,28 @@ class StepClock final : public Pacer {
   bool stopped_ = false;
   int joined_ = 0;
   std::multiset<TimeNs> waiting_;  // the times blocked sources wait for
+};
+
+// Registers with the pacer for its lifetime so a StepClock waits for it.
+class PacedSource {
+ protected:
+  explicit PacedSource(Pacer& pacer) : pacer_(pacer), member_(pacer.join()) {}
+  ~PacedSource() { finish(); }
+  // Wait for the k-th tick of a `period_ns` stream; false once stopped.
+  bool waitForTick(std::uint64_t k, TimeNs period_ns) { return pacer_.waitUntil(tickTime(k, period_ns)); }
+  TimeNs tickTime(std::uint64_t k, TimeNs period_ns) const {
+    return pacer_.origin() + static_cast<TimeNs>(k) * period_ns;
+  }
+  // The stream ended: stop counting this source as a StepClock member.
+  void finish() {
+    if (!left_) pacer_.leave(member_);
+    left_ = true;
+  }
+  Pacer& pacer_;
+
+ private:
+  int member_;
+  bool left_ = false;
 };
 
 }  // namespace carmd

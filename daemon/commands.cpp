@@ -13,6 +13,7 @@
 #include "daemon/compositor.hpp"
 #include "daemon/config.hpp"
 #include "daemon/pipeline.hpp"
+#include "daemon/register.hpp"
 #include "drivers/device_inventory.hpp"
 #include "drivers/xa_run.hpp"
 #include "registration/vessel_model_io.hpp"
@@ -80,6 +81,36 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) options.volume = readVolume(*flags.volume_path);
   return runSimulated(options, stop);
+}
+
+int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
+                  const std::atomic<bool>& stop) {
+  ReplayOptions replay;
+  replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  replay.dicom_path = dicom_path;
+  replay.model = loadVesselModel(*flags.model_path);
+  if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path);
+  if (pose_path) {
+    const PoseFile file = readPoseFile(*pose_path);
+    replay.pose = file.pose;
+    replay.table_reference = file.table_reference;
+    replay.pose_source = *pose_path;
+  } else {
+    // No pose: register on the run itself first, as `carmd register` would.
+    RegisterOptions reg;
+    reg.model_path = *flags.model_path;
+    reg.dicom_paths = {dicom_path};
+    const nlohmann::json report = registerXa(reg);
+    if (report["status"] == "failed")
+      throw UsageError("replay: registering the model on " + dicom_path + " failed (" +
+                       report["reason"].get<std::string>() + "); give a start pose with --pose");
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) replay.pose(r, c) = report["pose"][r][c].get<double>();
+    replay.pose_source = "registered on the run (" + report["start"].get<std::string>() + ", " +
+                         report["status"].get<std::string>() + ")";
+    spdlog::info("start pose: {}", replay.pose_source);
+  }
+  return runReplay(replay, stop);
 }
 
 int commandConfig(const std::optional<std::string>& check_path) {

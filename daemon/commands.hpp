@@ -65,6 +65,9 @@ struct ExportFlags {
   std::optional<long> seed;
 };
 
+// `carmd replay FILE`: flags.model_path is required; `pose_path` or a registration first.
+int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
+                  const std::atomic<bool>& stop);
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop);
 int commandConfig(const std::optional<std::string>& check_path);
 int commandBenchFramePath(const BenchFlags& flags);

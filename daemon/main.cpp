@@ -136,6 +136,29 @@ int main(int argc, char** argv) {
   reg_cmd->add_option("--start", reg.start, "auto (machine, else global search) | machine | search");
   reg_cmd->add_flag("--json", reg_json, "JSON report on stdout (default: text)");
 
+  // carmd replay
+  RunFlags replay_flags;
+  std::string replay_file;
+  std::optional<std::string> replay_pose;
+  auto* replay_cmd = app.add_subcommand("replay", "Run the whole pipeline on a recorded DICOM XA run");
+  replay_cmd->add_option("file", replay_file, "DICOM XA file")->required()->check(CLI::ExistingFile);
+  replay_cmd->add_option("--model", replay_flags.model_path, "Centerlines: .vtk, .vtp or carmd .json")
+      ->required()
+      ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--pose", replay_pose, "Start pose (JSON \"pose\", e.g. from carmd register --json); "
+                                                "default: register on the run first")
+      ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--volume", replay_flags.volume_path, "Volume for the 3D layer (default: CPU centerlines)")
+      ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--config", replay_flags.config_path, "TOML file over the embedded default")
+      ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--frames", replay_flags.frames, "Output frames (0: the run once; more loops it)");
+  replay_cmd->add_option("--pacing", replay_flags.pacing, "realtime (recorded frame times) or step")
+      ->check(CLI::IsMember({"realtime", "step"}));
+  replay_cmd->add_option("--record", replay_flags.record_dir, "Write frames, frames.jsonl and summary.json here");
+  replay_cmd->add_flag("--overwrite", replay_flags.overwrite, "Replace an existing recording");
+  replay_cmd->add_option("--set", replay_flags.sets, "Any config key: --set section.key=TOML-value (repeatable)");
+
   // carmd hid describe
   std::string hid_path;
   bool hid_json = false;
@@ -186,6 +209,10 @@ int main(int argc, char** argv) {
     if (*render_cmd) return commandRender(render);
     if (*xa_info_cmd) return commandXaInfo(xa_path, xa_frames_only);
     if (*geo_cmd) return commandGeometry(geo);
+    if (*replay_cmd) {
+      installSignalHandlers();
+      return commandReplay(replay_flags, replay_file, replay_pose, g_stop);
+    }
     if (*hid_describe_cmd) {
       const nlohmann::json d = drivers::describeHid(hid_path);
       std::cout << (hid_json ? d.dump(2) + "\n" : drivers::renderHidDescription(d));

@@ -13,11 +13,15 @@
 #include "core/pacer.hpp"
 #include "core/source.hpp"
 #include "daemon/compositor.hpp"
+#include "daemon/json_eigen.hpp"
 #include "daemon/recorder.hpp"
 #include "registration/tracker.hpp"
 #include "render/raycast_scene.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
+#include "drivers/xa_replay.hpp"
+#include "daemon/commands.hpp"
+#include <functional>
 
 namespace carmd {
 sim::ScenarioParams scenarioParams(const Config& c) {
@@ -74,73 +78,45 @@ double percentile(std::vector<double> v, double q) {
 
 }  // namespace
 
-int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
+namespace {
+
+// What one run overlays and the sources it reads; the same loop serves the
+// simulator, recorded runs and (later) the suite's devices.
+struct PipelineWorld {
+  const VesselModel* model = nullptr;
+  Eigen::Vector3d soi = Eigen::Vector3d::Zero();  // model frame
+  double soi_radius_mm = 0.0;
+  Eigen::Matrix4d machine_pose = Eigen::Matrix4d::Identity();
+};
+
+struct PipelineSources {
+  Source<Frame>* frames = nullptr;
+  Source<Timed<Angulation>>* angulation = nullptr;
+  Source<MirrorInput>* inputs = nullptr;
+  std::function<TimeNs(std::uint64_t)> step_time;  // step mode: when output frame k is due, from the origin
+};
+
+int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRenderer* renderer, Pacer& pacer,
+                StepClock* step_clock, const PipelineSources& sources, const std::atomic<bool>& stop,
+                nlohmann::json summary) {
   const Config& config = options.config;
-  const bool step = config.run.pacing == Pacing::Step;
-
-  // The recording directory is checked before any work and created only once the
-  // world is built, so a refusal or a failed start leaves nothing (and no old run lost).
-  if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
-
-  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.seed,
-               config.sim.volume_dim, config.sim.voxel_mm);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(config), -config.angulation.table_mm);
-  const VesselModel& model = options.model ? *options.model : world.model;
-  // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
-  const VesselModel& spots = model.spots_of_interest.empty() ? world.model : model;
-  if (spots.spots_of_interest.empty()) throw std::runtime_error("no spot of interest: the phantom has no aneurysm");
-  const Eigen::Vector3d soi = spots.spots_of_interest.front();
-  const double soi_radius_mm = spots.spot_radii_mm.empty() ? 0.0 : spots.spot_radii_mm.front();
-
-  // The 3D layer service owns its EGL context on its own thread. No usable EGL
-  // device is a clear error (exit code 1) before anything is recorded.
-  std::unique_ptr<LayerRenderer> renderer;
-  if (config.overlay.gl) {
-    const Volume& volume = options.volume ? *options.volume : world.volume;
-    const auto window = options.volume ? valueWindow(volume, config.overlay.value_min, config.overlay.value_max)
-                                       : std::pair{0.0, 1.0};  // the phantom holds contrast fractions
-    renderer = std::make_unique<LayerRenderer>(volume, window.first, window.second, config.egl_device);
-    spdlog::info("3D layer: {} ({}, EGL {})", renderer->eglInfo().gl_renderer, renderer->eglInfo().gl_version,
-                 renderer->eglInfo().platform);
-  }
-
-  // Trace the start view's rays now, so the first frame is not late by that work.
-  world.fluoro->lineIntegrals(makeCarmView(config.angulation, config.detector));
-
-  std::unique_ptr<Pacer> pacer;
-  StepClock* step_clock = nullptr;
-  if (step) {
-    auto clock = std::make_unique<StepClock>();
-    step_clock = clock.get();
-    pacer = std::move(clock);
-  } else {
-    pacer = std::make_unique<RealTimePacer>();
-  }
+  const bool step = step_clock != nullptr;
+  const VesselModel& model = *world.model;
 
   Mailbox<Frame> frames;
   TimedHistory<Angulation> angulation;
   EventQueue<MirrorInput> inputs;
 
-  sim::SimFrameSource frame_source(*world.fluoro, trajectory(config), config.detector, config.sim.fps, *pacer);
-  sim::SimAngulationSource carm_source(trajectory(config), config.carm_update_hz, *pacer);
-  sim::SimMirrorInputSource input_source(
-      {config.mirror.input_hz, config.mirror.azimuth_amplitude_deg, config.mirror.elevation_amplitude_deg,
-       config.mirror.period_s},
-      *pacer);
-
-  // The stored (machine-based) model pose: identity, the simulator's truth, unless
-  // the configuration displaces it so that tracking has an error to remove.
-  const Eigen::Matrix4d machine_pose = simulatedMachinePose(config, model);
   std::unique_ptr<RegistrationTracker> tracker;
   if (config.registration.tracking) {
     TrackerParams tp;
     tp.min_vessel_fraction = config.registration.min_vessel_fraction;
     tp.max_from_machine_deg = config.registration.max_from_machine_deg;
     tp.max_from_machine_mm = config.registration.max_from_machine_mm;
-    tracker = std::make_unique<RegistrationTracker>(model, machine_pose, tp);
+    tracker = std::make_unique<RegistrationTracker>(model, world.machine_pose, tp);
   }
-
-  Compositor compositor(config, model, soi, soi_radius_mm, renderer.get(), step, tracker.get(), machine_pose);
+  Compositor compositor(config, model, world.soi, world.soi_radius_mm, renderer, step, tracker.get(),
+                        world.machine_pose);
 
   // Created last, once everything that can fail at start-up has started.
   std::unique_ptr<Recorder> recorder;
@@ -148,22 +124,23 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   std::vector<double> latencies_ms;
   std::uint64_t out_count = 0, sequence_gaps = 0, live = 0, stale = 0, hidden = 0;
   std::optional<std::uint64_t> last_seq;
-  const TimeNs frame_period = periodFromRateNs(config.sim.fps);
   const TimeNs t_start = monotonicNowNs();
 
   {
     // Declared after the mailboxes and sources they feed: joined before those go.
-    SourceThread<Timed<Angulation>> carm_thread(carm_source, [&](Timed<Angulation> s) { angulation.publish(s); });
-    SourceThread<MirrorInput> input_thread(input_source, [&](MirrorInput e) { inputs.publish(e); });
-    SourceThread<Frame> frame_thread(frame_source, [&](Frame f) { frames.publish(std::move(f)); },
+    SourceThread<Timed<Angulation>> carm_thread(*sources.angulation,
+                                                [&](Timed<Angulation> s) { angulation.publish(s); });
+    SourceThread<MirrorInput> input_thread(*sources.inputs, [&](MirrorInput e) { inputs.publish(e); });
+    SourceThread<Frame> frame_thread(*sources.frames, [&](Frame f) { frames.publish(std::move(f)); },
                                      [&] { frames.close(); });
 
     const auto limit = static_cast<std::uint64_t>(config.run.frames);
     for (std::uint64_t k = 0; !stop && (limit == 0 || out_count < limit); ++k) {
       std::optional<Frame> frame;
       if (step) {
-        step_clock->advanceTo(pacer->origin() + static_cast<TimeNs>(k) * frame_period);
+        step_clock->advanceTo(pacer.origin() + sources.step_time(k));
         frame = frames.take();
+        if (!frame && frames.closed()) break;
       } else {
         frame = frames.waitTake(std::chrono::milliseconds(100));
       }
@@ -190,11 +167,11 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
       ++out_count;
       if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
     }
-    pacer->stop();
+    pacer.stop();
   }
 
   const MailboxCounters fc = frames.counters();
-  nlohmann::json summary = {
+  summary.update({
       {"frames_in", fc.published},
       {"frames_out", out_count},
       {"dropped", sequence_gaps},
@@ -211,7 +188,7 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
       {"pacing", step ? "step" : "realtime"},
       {"wall_s", static_cast<double>(monotonicNowNs() - t_start) / kNsPerS},
       {"stopped_by_signal", stop.load()},
-  };
+  });
   if (tracker) {
     const TrackerStats ts = tracker->stats();
     const TrackedRegistration last = tracker->latest();
@@ -233,6 +210,125 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   spdlog::info("frames in {}, out {}, dropped {}, latency p50 {:.2f} ms p99 {:.2f} ms", fc.published, out_count,
                sequence_gaps, percentile(latencies_ms, 0.5), percentile(latencies_ms, 0.99));
   return 0;
+}
+
+std::unique_ptr<LayerRenderer> makeRenderer(const Config& config, const Volume& volume, bool automatic_window) {
+  const auto window = automatic_window ? valueWindow(volume, config.overlay.value_min, config.overlay.value_max)
+                                       : std::pair{0.0, 1.0};  // the phantom holds contrast fractions
+  auto renderer = std::make_unique<LayerRenderer>(volume, window.first, window.second, config.egl_device);
+  spdlog::info("3D layer: {} ({}, EGL {})", renderer->eglInfo().gl_renderer, renderer->eglInfo().gl_version,
+               renderer->eglInfo().platform);
+  return renderer;
+}
+
+struct PacerChoice {
+  std::unique_ptr<Pacer> pacer;
+  StepClock* step_clock = nullptr;
+};
+
+PacerChoice makePacing(bool step) {
+  PacerChoice p;
+  if (step) {
+    auto clock = std::make_unique<StepClock>();
+    p.step_clock = clock.get();
+    p.pacer = std::move(clock);
+  } else {
+    p.pacer = std::make_unique<RealTimePacer>();
+  }
+  return p;
+}
+
+sim::MirrorScript mirrorScript(const Config& c) {
+  return {c.mirror.input_hz, c.mirror.azimuth_amplitude_deg, c.mirror.elevation_amplitude_deg, c.mirror.period_s};
+}
+
+}  // namespace
+
+int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
+  const Config& config = options.config;
+
+  // The recording directory is checked before any work and created only once the
+  // world is built, so a refusal or a failed start leaves nothing (and no old run lost).
+  if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
+
+  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.seed,
+               config.sim.volume_dim, config.sim.voxel_mm);
+  const sim::Scenario scenario = sim::buildScenario(scenarioParams(config), -config.angulation.table_mm);
+  PipelineWorld world;
+  world.model = options.model ? &*options.model : &scenario.model;
+  // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
+  const VesselModel& spots = world.model->spots_of_interest.empty() ? scenario.model : *world.model;
+  if (spots.spots_of_interest.empty()) throw std::runtime_error("no spot of interest: the phantom has no aneurysm");
+  world.soi = spots.spots_of_interest.front();
+  world.soi_radius_mm = spots.spot_radii_mm.empty() ? 0.0 : spots.spot_radii_mm.front();
+  // The stored (machine-based) model pose: identity, the simulator's truth, unless
+  // the configuration displaces it so that tracking has an error to remove.
+  world.machine_pose = simulatedMachinePose(config, *world.model);
+
+  // The 3D layer service owns its EGL context on its own thread. No usable EGL
+  // device is a clear error (exit code 1) before anything is recorded.
+  std::unique_ptr<LayerRenderer> renderer;
+  if (config.overlay.gl)
+    renderer = makeRenderer(config, options.volume ? *options.volume : scenario.volume, options.volume.has_value());
+
+  // Trace the start view's rays now, so the first frame is not late by that work.
+  scenario.fluoro->lineIntegrals(makeCarmView(config.angulation, config.detector));
+
+  PacerChoice pacing = makePacing(config.run.pacing == Pacing::Step);
+  sim::SimFrameSource frame_source(*scenario.fluoro, trajectory(config), config.detector, config.sim.fps,
+                                   *pacing.pacer);
+  sim::SimAngulationSource carm_source(trajectory(config), config.carm_update_hz, *pacing.pacer);
+  sim::SimMirrorInputSource input_source(mirrorScript(config), *pacing.pacer);
+  const TimeNs frame_period = periodFromRateNs(config.sim.fps);
+  PipelineSources sources{&frame_source, &carm_source, &input_source,
+                          [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; }};
+  return runPipeline(options, world, renderer.get(), *pacing.pacer, pacing.step_clock, sources, stop,
+                     {{"source", "simulator"}});
+}
+
+int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  RunOptions options = replay.run;
+  if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
+  drivers::XaRun recorded = drivers::readXaRun(replay.dicom_path);
+  // The run's table move from the pose's reference position (none without one).
+  const Eigen::Vector3d table =
+      drivers::geTableDisplacementLps(recorded.ge_table, replay.table_reference.value_or(recorded.ge_table));
+  for (Angulation& a : recorded.angulation) a.table_mm = table;
+  auto run = std::make_shared<const drivers::XaRun>(std::move(recorded));
+  Config& config = options.config;
+  config.detector = run->detector;  // the recording's own geometry, not the configured grabber's
+  config.bits = run->frames.front().bits;
+  if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
+
+  PipelineWorld world;
+  world.model = &*replay.model;
+  world.machine_pose = replay.pose;
+  if (!world.model->spots_of_interest.empty()) {
+    world.soi = world.model->spots_of_interest.front();
+    world.soi_radius_mm = world.model->spot_radii_mm.empty() ? 0.0 : world.model->spot_radii_mm.front();
+  } else {
+    for (const Eigen::Vector3d& p : world.model->points) world.soi += p;
+    world.soi /= static_cast<double>(world.model->points.size());
+  }
+
+  std::unique_ptr<LayerRenderer> renderer;
+  if (config.overlay.gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
+
+  PacerChoice pacing = makePacing(config.run.pacing == Pacing::Step);
+  const auto frames = static_cast<std::uint64_t>(config.run.frames);
+  drivers::XaReplayFrameSource frame_source(run, *pacing.pacer, frames);
+  drivers::XaReplayAngulationSource carm_source(run, *pacing.pacer, frames);
+  sim::SimMirrorInputSource input_source(mirrorScript(config), *pacing.pacer);
+  PipelineSources sources{&frame_source, &carm_source, &input_source,
+                          [run](std::uint64_t k) { return drivers::replayTime(*run, k); }};
+  nlohmann::json summary = {{"source", "replay"},
+                            {"file", replay.dicom_path},
+                            {"run_frames", run->frames.size()},
+                            {"start_pose", replay.pose_source},
+                            {"table_mm", toJson(table)},
+                            {"soi", world.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
+                            {"renderer", renderer ? "gl" : "cpu"}};
+  return runPipeline(options, world, renderer.get(), *pacing.pacer, pacing.step_clock, sources, stop, summary);
 }
 
 }  // namespace carmd

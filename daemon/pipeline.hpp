@@ -1,5 +1,6 @@
 #pragma once
 // `carmd run`: sources (one thread each) -> mailboxes -> compositor -> sinks.
+#include <Eigen/Core>
 #include <atomic>
 #include <optional>
 #include <string>
@@ -7,6 +8,7 @@
 #include "core/vessel_model.hpp"
 #include "core/volume.hpp"
 #include "daemon/config.hpp"
+#include "drivers/xa_run.hpp"
 #include "sim/scenario.hpp"
 
 namespace carmd {
@@ -27,5 +29,19 @@ sim::ScenarioParams scenarioParams(const Config& config);
 // Runs until config.run.frames output frames, the sources end, or `stop` is set
 // (SIGINT/SIGTERM). Returns the process exit code.
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop);
+
+// A recorded DICOM XA run through the whole pipeline: its frames at their recorded
+// times (or stepped), its per-frame angulation, the model registered from `pose`
+// and tracked per frame, the scripted mirror input. run.frames = 0 plays the run once.
+struct ReplayOptions {
+  RunOptions run;
+  std::string dicom_path;
+  std::optional<VesselModel> model;
+  Eigen::Matrix4d pose = Eigen::Matrix4d::Identity();  // model -> patient at the start
+  std::string pose_source = "identity";                 // where `pose` came from (summary)
+  // The table position `pose` refers to (GE raw); the run's own when absent.
+  std::optional<drivers::GeTablePosition> table_reference;
+};
+int runReplay(const ReplayOptions& options, const std::atomic<bool>& stop);
 
 }  // namespace carmd

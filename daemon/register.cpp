@@ -41,7 +41,9 @@ json angulationJson(const Angulation& a) {
           {"sod_mm", a.sod_mm},           {"table_mm", toJson(a.table_mm)}};
 }
 
-Eigen::Matrix4d readPose(const std::string& path) {
+}  // namespace
+
+PoseFile readPoseFile(const std::string& path) {
   std::ifstream in(path);
   if (!in) throw UsageError("--pose " + path + ": cannot open");
   json j;
@@ -67,8 +69,24 @@ Eigen::Matrix4d readPose(const std::string& path) {
   if (!T.allFinite() || (R * R.transpose() - Eigen::Matrix3d::Identity()).norm() > 1e-4 || R.determinant() < 0 ||
       T.row(3) != Eigen::RowVector4d(0, 0, 0, 1))
     throw UsageError("--pose " + path + ": \"pose\" is not a rigid transform (rotation + translation, last row 0 0 0 1)");
-  return T;
+  PoseFile file{T, std::nullopt};
+  if (j.contains("table_reference") && !j["table_reference"].is_null()) {
+    const json& t = j["table_reference"];
+    drivers::GeTablePosition ref;
+    ref.present = true;
+    try {
+      ref.vertical_mm = t.at("vertical_mm").get<double>();
+      ref.longitudinal_mm = t.at("longitudinal_mm").get<double>();
+      ref.lateral_mm = t.at("lateral_mm").get<double>();
+    } catch (const json::exception&) {
+      throw UsageError("--pose " + path + ": \"table_reference\" needs numbers vertical_mm, longitudinal_mm, lateral_mm");
+    }
+    file.table_reference = ref;
+  }
+  return file;
 }
+
+namespace {
 
 double meanOver(const std::vector<ViewFit>& fits, double ViewFit::*field) {
   double s = 0.0;
@@ -79,9 +97,10 @@ double meanOver(const std::vector<ViewFit>& fits, double ViewFit::*field) {
 }  // namespace
 
 std::vector<XaRegistrationView> loadXaViews(const std::vector<std::string>& paths, std::optional<int> frame,
-                                            const FeatureParams& features) {
+                                            const FeatureParams& features,
+                                            const std::optional<drivers::GeTablePosition>& table_reference) {
   std::vector<XaRegistrationView> out;
-  drivers::GeTablePosition reference;
+  drivers::GeTablePosition reference = table_reference.value_or(drivers::GeTablePosition{});
   for (const std::string& path : paths) {
     const drivers::XaRun run = drivers::readXaRun(path);
     const int n = static_cast<int>(run.frames.size());
@@ -89,7 +108,7 @@ std::vector<XaRegistrationView> loadXaViews(const std::vector<std::string>& path
     if (k < 0 || k >= n)
       throw UsageError(path + ": --frame " + std::to_string(k) + " out of range (the run has " + std::to_string(n) +
                        " frames, 0.." + std::to_string(n - 1) + ")");
-    if (out.empty()) reference = run.ge_table;
+    if (out.empty() && !table_reference) reference = run.ge_table;
     XaRegistrationView v;
     v.path = path;
     v.frame = k;
@@ -110,11 +129,13 @@ json registerXa(const RegisterOptions& options) {
   if (options.start != "auto" && options.start != "machine" && options.start != "search")
     throw UsageError("register: --start must be auto, machine or search (got \"" + options.start + "\")");
   const VesselModel model = loadVesselModel(options.model_path);
-  const std::optional<Eigen::Matrix4d> given = options.pose_path ? std::optional(readPose(*options.pose_path))
-                                                                 : std::nullopt;
+  const std::optional<PoseFile> pose_file =
+      options.pose_path ? std::optional(readPoseFile(*options.pose_path)) : std::nullopt;
+  const std::optional<Eigen::Matrix4d> given = pose_file ? std::optional(pose_file->pose) : std::nullopt;
 
   const auto t_features = Clock::now();
-  const std::vector<XaRegistrationView> xa = loadXaViews(options.dicom_paths, options.frame);
+  const std::vector<XaRegistrationView> xa =
+      loadXaViews(options.dicom_paths, options.frame, {}, pose_file ? pose_file->table_reference : std::nullopt);
   const double features_ms = msSince(t_features);
   std::vector<RegistrationView> views;
   for (const XaRegistrationView& v : xa) views.push_back(v.view);
@@ -168,7 +189,13 @@ json registerXa(const RegisterOptions& options) {
   report["search"] = search_json;
   report["initial_pose"] = rowMajor(initial);
   report["pose"] = rowMajor(final_pose);  // model -> patient (LPS), what --pose reads back
-  report["pose_frame"] = "model -> patient (DICOM LPS, mm); table displacements relative to the first file";
+  report["pose_frame"] = "model -> patient (DICOM LPS, mm) at the table position table_reference";
+  const drivers::GeTablePosition reference =
+      pose_file && pose_file->table_reference ? *pose_file->table_reference : drivers::readXaRun(xa.front().path).ge_table;
+  report["table_reference"] = reference.present ? json{{"vertical_mm", reference.vertical_mm},
+                                                       {"longitudinal_mm", reference.longitudinal_mm},
+                                                       {"lateral_mm", reference.lateral_mm}}
+                                                 : json(nullptr);
   if (given) {
     report["status"] = "applied";
     report["reason"] = "pose given with --pose: not refined";

@@ -1,6 +1,7 @@
 add_library(carmd_drivers
   device_inventory.cpp
   xa_run.cpp
+  xa_replay.cpp
   # C-arm angulation link: our own wire protocol (docs/angulation-protocol.md) over
   # a serial line (termios) or UDP; plain POSIX/Linux APIs.
   angulation_protocol.cpp

@@ -26,27 +26,6 @@ struct AngulationTrajectory {
   Angulation at(double t_s) const;
 };
 
-// Registers with the pacer for its lifetime so a StepClock waits for it.
-class PacedSource {
- protected:
-  explicit PacedSource(Pacer& pacer) : pacer_(pacer), member_(pacer.join()) {}
-  ~PacedSource() { finish(); }
-  // Wait for the k-th tick of a `period_ns` stream; false once stopped.
-  bool waitForTick(std::uint64_t k, TimeNs period_ns) { return pacer_.waitUntil(tickTime(k, period_ns)); }
-  TimeNs tickTime(std::uint64_t k, TimeNs period_ns) const {
-    return pacer_.origin() + static_cast<TimeNs>(k) * period_ns;
-  }
-  // The stream ended: stop counting this source as a StepClock member.
-  void finish() {
-    if (!left_) pacer_.leave(member_);
-    left_ = true;
-  }
-  Pacer& pacer_;
-
- private:
-  int member_;
-  bool left_ = false;
-};
 
 // The frame grabber's twin: fluoroscopy exposed at the trajectory's geometry,
 // stamped like a V4L2 buffer (monotonic capture time, sequence number).

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <fstream>
 #include <thread>
 
 #include "cli_support.hpp"
@@ -306,4 +307,52 @@ TEST(Cli, HidDescribeListsTheControlsOfTheSharedDescriptors) {
   const auto bad = runCarmd("hid describe /etc/hostname");
   EXPECT_EQ(bad.exit_code, 2);
   EXPECT_NE(bad.output.find("/etc/hostname"), std::string::npos) << bad.output;
+}
+
+// The real GE phantom: the four views registered jointly (the centerlines are in
+// the dataset's own frame, so the start is the global search), the pose written
+// out, applied with --pose to one view, and a recorded run replayed end to end
+// from that pose with tracking on every frame.
+TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
+  const std::string d = std::string(CARMD_SHARED_DATA) + "/xa-phantom/";
+  const std::string model = d + "centerlines.vtk";
+  const auto joint = runCarmd("register --json --model " + model + " --dicom " + d + "IM1.dcm " + d + "IM2.dcm " + d +
+                              "IM5.dcm " + d + "IM8.dcm");
+  ASSERT_EQ(joint.exit_code, 0) << joint.output;
+  const nlohmann::json r = nlohmann::json::parse(joint.output);
+  EXPECT_EQ(r["start"], "search");
+  EXPECT_NE(r["status"], "failed") << r["reason"];
+  ASSERT_EQ(r["views"].size(), 4u);
+  for (const auto& v : r["views"]) {
+    // Measured 0.49-0.65 mm (mean over in-field model points, at the isocentre).
+    EXPECT_LT(v["final"]["mean_mm_isocentre"].get<double>(), 0.8) << v;
+    EXPECT_LT(v["final"]["mean_mm_detector"].get<double>(), v["initial"]["mean_mm_detector"].get<double>()) << v;
+  }
+  const fs::path dir = freshDir("cli-register");
+  fs::create_directories(dir);
+  const fs::path pose = dir / "pose.json";
+  std::ofstream(pose) << joint.output;
+
+  const auto applied = runCarmd("register --json --model " + model + " --dicom " + d + "IM8.dcm --pose " + pose.string());
+  ASSERT_EQ(applied.exit_code, 0) << applied.output;
+  const nlohmann::json a = nlohmann::json::parse(applied.output);
+  EXPECT_EQ(a["status"], "applied");
+  EXPECT_NEAR(a["views"][0]["final"]["mean_px"].get<double>(), r["views"][3]["final"]["mean_px"].get<double>(), 1e-6);
+
+  const auto replay = runCarmd("replay " + d + "IM1.dcm --model " + model + " --pose " + pose.string() +
+                               " --pacing step --record " + (dir / "replay").string());
+  ASSERT_EQ(replay.exit_code, 0) << replay.output;
+  const auto recs = readJsonl(dir / "replay" / "frames.jsonl");
+  ASSERT_EQ(recs.size(), 14u);  // IM1 has 14 frames
+  for (const auto& rec : recs) {
+    EXPECT_EQ(rec["overlay_state"], "live") << rec["overlay_reason"];
+    EXPECT_EQ(rec["registration"]["status"], "ok") << rec["registration"];
+    EXPECT_LT(rec["registration"]["residual_px"].get<double>(), 1.0);
+    EXPECT_EQ(rec["registration"]["t_frame_ns"], rec["t_capture_ns"]);
+    EXPECT_NEAR(rec["angulation"]["primary_deg"].get<double>(), 31.3, 1e-9);
+  }
+  const nlohmann::json s = readJson(dir / "replay" / "summary.json");
+  EXPECT_EQ(s["source"], "replay");
+  EXPECT_EQ(s["dropped"].get<int>(), 0);
+  fs::remove_all(dir);
 }

@@ -1,0 +1,51 @@
+#pragma once
+// A recorded XA run played back as the frame grabber and the C-arm interface it
+// came from: frames at their recorded times (FrameTime / FrameTimeVector), each
+// frame's angulation just before it, both on a Pacer (real time, or a StepClock
+// for deterministic bench runs). The run itself is shared, not copied.
+#include <memory>
+#include <optional>
+
+#include "core/image.hpp"
+#include "core/mailbox.hpp"
+#include "core/pacer.hpp"
+#include "core/source.hpp"
+#include "drivers/xa_run.hpp"
+
+namespace carmd::drivers {
+
+// When frame k of `loop` plays, relative to the pacer's origin: the recorded
+// offsets, looped with one frame interval between the last frame and the next loop.
+TimeNs replayTime(const XaRun& run, std::uint64_t k);
+
+class XaReplayFrameSource final : public Source<Frame>, private PacedSource {
+ public:
+  // `frames`: total frames to play (wraps around the run); 0: the run once.
+  XaReplayFrameSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0);
+  std::string name() const override { return "xa-replay:" + run_->path; }
+  std::optional<Frame> next() override;
+  void stop() override { pacer_.stop(); }
+
+ private:
+  std::shared_ptr<const XaRun> run_;
+  std::uint64_t total_;
+  std::uint64_t k_ = 0;
+};
+
+class XaReplayAngulationSource final : public Source<Timed<Angulation>>, private PacedSource {
+ public:
+  // Each frame's angulation is published this long before the frame, so a
+  // consumer that reads the sample valid at capture time finds it.
+  static constexpr TimeNs kLeadNs = 1'000'000;
+  XaReplayAngulationSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0);
+  std::string name() const override { return "xa-replay-angulation:" + run_->path; }
+  std::optional<Timed<Angulation>> next() override;
+  void stop() override { pacer_.stop(); }
+
+ private:
+  std::shared_ptr<const XaRun> run_;
+  std::uint64_t total_;
+  std::uint64_t k_ = 0;
+};
+
+}  // namespace carmd::drivers
