@@ -10,6 +10,7 @@ add_library(carmd_daemon
   pipeline.cpp
   commands.cpp
   register.cpp
+  bench_register.cpp
 )
 target_include_directories(carmd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_daemon
@@ -19,7 +20,3 @@ target_link_libraries(carmd_daemon
 add_executable(carmd main.cpp)
 target_link_libraries(carmd PRIVATE carmd_daemon CLI11::CLI11)
 
-# The registration benchmark (folded in once done).
-if(NOT "regbench" IN_LIST CARMD_SKIP_AREAS)
-  include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
-endif()

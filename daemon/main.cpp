@@ -6,9 +6,11 @@
 #include <CLI/CLI.hpp>
 #include <atomic>
 #include <csignal>
+#include <cstdlib>
 #include <iostream>
 
 #include "daemon/commands.hpp"
+#include "daemon/bench_register.hpp"
 #include "daemon/config.hpp"
 #include "daemon/pipeline.hpp"
 #include "daemon/recorder.hpp"
@@ -94,6 +96,20 @@ int main(int argc, char** argv) {
   bench_render_cmd->add_flag("--quick", bench_render.quick, "Only 256^3 at 512^2");
   bench_render_cmd->add_flag("--no-brute-force", bench_render.no_brute_force,
                              "Skip the brute-force reference (no ratios)");
+
+  // carmd bench register
+  BenchRegisterOptions bench_reg;
+  bool bench_reg_json = false;
+  bench_reg.shared_data_dir = std::getenv("CARMD_SHARED_DATA") ? std::getenv("CARMD_SHARED_DATA") : "../shared/data";
+  auto* bench_reg_cmd = bench_cmd->add_subcommand(
+      "register", "2D/3D registration evaluation: simulated conditions, capture range, real GE phantom (JSON + table)");
+  bench_reg_cmd->add_flag("--json", bench_reg_json, "JSON only (default: the table, then the JSON)");
+  bench_reg_cmd->add_flag("--quick", bench_reg.quick, "30 cases per condition (CI)");
+  bench_reg_cmd->add_option("--cases", bench_reg.cases_per_condition, "Cases per condition (default 1000)")
+      ->check(CLI::Range(10, 100000));
+  bench_reg_cmd->add_option("--seed", bench_reg.seed, "Start poses, frame variants and noise");
+  bench_reg_cmd->add_option("--shared", bench_reg.shared_data_dir,
+                            "Shared real data (xa-phantom/); default $CARMD_SHARED_DATA or ../shared/data");
 
   // carmd devices
   bool devices_json = false;
@@ -205,6 +221,12 @@ int main(int argc, char** argv) {
     if (*config_cmd) return commandConfig(check_path);
     if (*bench_frame) return commandBenchFramePath(bench);
     if (*bench_render_cmd) return commandBenchRender(bench_render);
+    if (*bench_reg_cmd) {
+      const nlohmann::json report = benchRegister(bench_reg);
+      if (!bench_reg_json) std::cout << benchRegisterTable(report) << "\n";
+      std::cout << report.dump(2) << "\n";
+      return 0;
+    }
     if (*devices_cmd) return commandDevices(devices_json);
     if (*render_cmd) return commandRender(render);
     if (*xa_info_cmd) return commandXaInfo(xa_path, xa_frames_only);

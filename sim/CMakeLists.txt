@@ -3,10 +3,7 @@ add_library(carmd_sim
   fluoro.cpp
   sources.cpp
   scenario.cpp
+  registration_cases.cpp
 )
 target_link_libraries(carmd_sim PUBLIC carmd_core)
 
-# Registration benchmark cases (folded in once done).
-if(NOT "regbench" IN_LIST CARMD_SKIP_AREAS)
-  include(${CMAKE_CURRENT_LIST_DIR}/regbench.cmake OPTIONAL)
-endif()

@@ -69,8 +69,14 @@ add_test(NAME hil_vm
           --cache ${CMAKE_BINARY_DIR}/vm-cache --timeout 1500)
 set_tests_properties(hil_vm PROPERTIES LABELS hil SKIP_RETURN_CODE 77 TIMEOUT 1800 RUN_SERIAL TRUE)
 
+# The registration benchmark's cases, its quick run and the real-phantom regression.
+add_executable(carmd_regbench_tests test_registration_cases.cpp)
+target_link_libraries(carmd_regbench_tests PRIVATE carmd_daemon carmd_sim carmd_registration carmd_core GTest::gtest_main)
+target_compile_definitions(carmd_regbench_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+gtest_discover_tests(carmd_regbench_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 600)
+
 # Test areas under construction (folded in here once done).
-foreach(area regbench itk hilguest)
+foreach(area itk hilguest)
   if(NOT area IN_LIST CARMD_SKIP_AREAS)
     include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
   endif()
