@@ -38,8 +38,9 @@ struct ClockMappingConfig {
 
 // Maps the C-arm's timestamps onto the host monotonic clock: the offset is the
 // running minimum of (host receive time - C-arm time), i.e. the least-delayed
-// message defines it. Mapped times never lie after their receive time and increase
-// with the C-arm time. Not thread-safe (the reader thread owns it).
+// message defines it. Mapped times never lie after their receive time and never
+// decrease (two frames read together may map to the same time when the offset
+// moves down between them). Not thread-safe (the reader thread owns it).
 class CarmClockMapper {
  public:
   explicit CarmClockMapper(ClockMappingConfig config = {});

@@ -75,8 +75,34 @@ target_link_libraries(carmd_regbench_tests PRIVATE carmd_daemon carmd_sim carmd_
 target_compile_definitions(carmd_regbench_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_regbench_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 600)
 
+# Guest tests of the HIL VM (tests/vm) for the HID mirror control and the C-arm serial
+# link, and the host-side feeder the rig connects to the guest's second serial port.
+# Label hil-guest: `ctest -L '^hil$'` boots the VM and runs them inside; anywhere else
+# each one skips saying why.
+
+# HID devices made through /dev/uhid with the real descriptors of shared/data/hid,
+# read back with HidMirrorSource over hidapi-hidraw.
+add_executable(carmd_hil_hid_tests test_hil_hid.cpp)
+target_link_libraries(carmd_hil_hid_tests PRIVATE carmd_drivers carmd_core GTest::gtest_main)
+target_compile_definitions(carmd_hil_hid_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+gtest_discover_tests(carmd_hil_hid_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
+
+# The host side: carmd's own sender (FdAngulationSender + streamTrajectory) on the Unix
+# socket behind the guest's /dev/ttyS1; run-hil.sh starts it from <build>/bin.
+add_executable(carmd_hil_angulation_feeder test_hil_angulation.cpp)
+target_compile_definitions(carmd_hil_angulation_feeder PRIVATE CARMD_HIL_ANGULATION_FEEDER)
+target_link_libraries(carmd_hil_angulation_feeder PRIVATE carmd_drivers carmd_core)
+
+# The guest side: SerialAngulationSource on /dev/ttyS1 (a qemu 16550).
+add_executable(carmd_hil_angulation_tests test_hil_angulation.cpp)
+target_link_libraries(carmd_hil_angulation_tests PRIVATE carmd_drivers carmd_core GTest::gtest_main)
+target_compile_definitions(carmd_hil_angulation_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+# Building the guest tests builds what feeds them.
+add_dependencies(carmd_hil_angulation_tests carmd_hil_angulation_feeder)
+gtest_discover_tests(carmd_hil_angulation_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
+
 # Test areas under construction (folded in here once done).
-foreach(area itk hilguest)
+foreach(area itk)
   if(NOT area IN_LIST CARMD_SKIP_AREAS)
     include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
   endif()

@@ -41,9 +41,26 @@ done
 . /hil/config
 [ -d "/newroot$HIL_BUILD_DIR/Testing" ] && mount -t tmpfs tmpfs "/newroot$HIL_BUILD_DIR/Testing"
 
+# run-hil.sh puts carmd.angulation=ttyS1 on the command line when a host feeder sits
+# behind that serial port: the angulation guest tests read it (and skip without it).
+hil_env=""
+for arg in $(cat /proc/cmdline); do
+  case "$arg" in
+    carmd.angulation=*)
+      tty="/dev/${arg#carmd.angulation=}"
+      if [ -c "$tty" ]; then
+        hil_env="CARMD_HIL_ANGULATION_TTY=$tty"
+        echo "carmd-hil: angulation feed on $tty"
+      else
+        echo "carmd-hil: angulation feed: $tty missing"
+      fi
+      ;;
+  esac
+done
+
 echo "carmd-hil: uptime $(cut -d' ' -f1 /proc/uptime) s, running: $HIL_COMMAND"
 chroot /newroot /usr/bin/env -i PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin HOME=/tmp \
-  TERM=dumb CARMD_HIL_GUEST=1 GTEST_COLOR=no /bin/sh -c "cd \"$HIL_BUILD_DIR\" && $HIL_COMMAND" < /dev/console
+  TERM=dumb CARMD_HIL_GUEST=1 GTEST_COLOR=no $hil_env /bin/sh -c "cd \"$HIL_BUILD_DIR\" && $HIL_COMMAND" < /dev/console
 rc=$?
 echo "carmd-hil: uptime $(cut -d' ' -f1 /proc/uptime) s"
 finish "$rc"

@@ -7,8 +7,13 @@
 # packages or their download cannot be had: never a silent pass.
 #
 # usage: run-hil.sh --build-dir DIR [--cache DIR] [--timeout SECONDS] [--memory MB]
-#                   [--command 'GUEST COMMAND']
+#                   [--command 'GUEST COMMAND'] [--angulation-feeder PATH|none]
 # The default guest command runs every ctest test labelled hil-guest in DIR.
+# The guest's second serial port (/dev/ttyS1, a 16550; ttyS0 is the console) is a Unix
+# socket on this side, served by the angulation feeder (default
+# DIR/bin/carmd_hil_angulation_feeder, built by tests/hilguest.cmake): the guest tests ask
+# it for bursts of C-arm angulation frames over that port. Without the feeder ttyS1 stays
+# unconnected and those tests skip saying so.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 . "$here/common.sh"
@@ -18,6 +23,7 @@ cache=""
 timeout_s=900
 memory_mb=1536
 command=""
+feeder=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --build-dir) build_dir="$2"; shift 2 ;;
@@ -25,6 +31,7 @@ while [ $# -gt 0 ]; do
     --timeout) timeout_s="$2"; shift 2 ;;
     --memory) memory_mb="$2"; shift 2 ;;
     --command) command="$2"; shift 2 ;;
+    --angulation-feeder) feeder="$2"; shift 2 ;;
     *) echo "run-hil.sh: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -56,20 +63,63 @@ mkdir -p "$build_dir/Testing"
 # CARMD_HIL_ACCEL=kvm asks for KVM where it is known to work.
 accel=(-accel "${CARMD_HIL_ACCEL:-tcg}")
 
+# The C-arm serial link: the feeder listens on a Unix socket, qemu connects to it as the
+# guest's ttyS1, and the kernel command line tells the guest's /init which port it is.
+feeder="${feeder:-$build_dir/bin/carmd_hil_angulation_feeder}"
+serial_args=()
+append_extra=""
+feeder_pid=""
+feeder_log="$cache/angulation-feeder.log"
+sock_dir=""
+cleanup() {
+  if [ -n "$feeder_pid" ] && kill -0 "$feeder_pid" 2>/dev/null; then
+    kill "$feeder_pid" 2>/dev/null || true
+    wait "$feeder_pid" 2>/dev/null || true
+  fi
+  [ -z "$sock_dir" ] || rm -rf "$sock_dir"
+}
+trap cleanup EXIT
+if [ "$feeder" != none ] && [ -x "$feeder" ]; then
+  # A short path: a Unix socket's name is limited to 107 bytes.
+  sock_dir="$(mktemp -d /tmp/carmd-hil.XXXXXX)"
+  sock="$sock_dir/angulation.sock"
+  "$feeder" --socket "$sock" --timeout "$timeout_s" > "$feeder_log" 2>&1 &
+  feeder_pid=$!
+  for _ in $(seq 100); do
+    [ -S "$sock" ] && break
+    kill -0 "$feeder_pid" 2>/dev/null || break
+    sleep 0.05
+  done
+  if [ -S "$sock" ]; then
+    serial_args=(-chardev "socket,id=carm,path=$sock" -serial chardev:carm)
+    append_extra=" carmd.angulation=ttyS1"
+    hil_log "angulation feeder $feeder on ttyS1 (log: $feeder_log)"
+  else
+    hil_log "angulation feeder $feeder did not start (log: $feeder_log): no feed on ttyS1"
+  fi
+else
+  hil_log "no angulation feeder ($feeder): ttyS1 unconnected, the serial-link guest tests will skip"
+fi
+
 log="$cache/last-run.log"
 hil_log "booting qemu (${accel[*]}), console log: $log"
 t_boot=$(hil_now)
 set +e
 timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -m "$memory_mb" -smp 2 \
-  -nographic -no-reboot -nic none -monitor none -serial stdio \
+  -nographic -no-reboot -nic none -monitor none -serial stdio "${serial_args[@]}" \
   -kernel "$kernel" -initrd "$initramfs" \
-  -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1" \
+  -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra" \
   -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
   -device qemu-xhci,id=xhci -device usb-kbd,bus=xhci.0 -device usb-tablet,bus=xhci.0 \
   < /dev/null 2>&1 | tee "$log"
 qemu_rc=${PIPESTATUS[0]}
 set -e
 hil_log "guest ran $(hil_since "$t_boot") s (whole rig $(hil_since "$t_start") s)"
+if [ -n "$feeder_pid" ]; then
+  # qemu's exit hangs up the socket: the feeder ends by itself.
+  for _ in $(seq 40); do kill -0 "$feeder_pid" 2>/dev/null || break; sleep 0.05; done
+  while read -r line; do hil_log "$line"; done < "$feeder_log"
+fi
 
 marker="$(grep -a -o 'CARMD-HIL-RESULT exit=[0-9]*' "$log" | tail -n 1 || true)"
 if [ -z "$marker" ]; then
