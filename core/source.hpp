@@ -2,6 +2,8 @@
 // The one interface every device implements, real (drivers/) or simulated
 // (sim/): a blocking next() that a SourceThread runs on its own thread.
 #include <atomic>
+#include <condition_variable>
+#include <mutex>
 #include <functional>
 #include <optional>
 #include <string>
@@ -18,6 +20,33 @@ class Source {
   virtual std::optional<T> next() = 0;
   // Makes a blocked next() return; callable from any thread.
   virtual void stop() = 0;
+};
+
+// A source that has nothing to say until stopped (an input that is switched off):
+// the pipeline's threads stay uniform.
+template <class T>
+class IdleSource final : public Source<T> {
+ public:
+  explicit IdleSource(std::string name) : name_(std::move(name)) {}
+  std::string name() const override { return name_; }
+  std::optional<T> next() override {
+    std::unique_lock lock(mutex_);
+    stopped_cv_.wait(lock, [&] { return stopped_; });
+    return std::nullopt;
+  }
+  void stop() override {
+    {
+      std::lock_guard lock(mutex_);
+      stopped_ = true;
+    }
+    stopped_cv_.notify_all();
+  }
+
+ private:
+  std::string name_;
+  std::mutex mutex_;
+  std::condition_variable stopped_cv_;
+  bool stopped_ = false;
 };
 
 // Runs a source on its own thread and hands every value to `publish`, which must

@@ -7,6 +7,8 @@
 #include <fstream>
 #include <iomanip>
 #include <sstream>
+#include <stop_token>
+#include <thread>
 #include <iostream>
 #include <nlohmann/json.hpp>
 
@@ -14,6 +16,7 @@
 #include "daemon/config.hpp"
 #include "daemon/pipeline.hpp"
 #include "daemon/register.hpp"
+#include "drivers/angulation_link.hpp"
 #include "drivers/device_inventory.hpp"
 #include "drivers/xa_run.hpp"
 #include "registration/vessel_model_io.hpp"
@@ -25,6 +28,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include "sim/phantom.hpp"
 #include "sim/scenario.hpp"
+#include "sim/sources.hpp"
 
 namespace carmd {
 namespace {
@@ -75,12 +79,10 @@ json statsJson(const Stats& s) { return {{"median_ms", s.median}, {"p95_ms", s.p
 }  // namespace
 
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
-  if (!flags.sim)
-    throw UsageError("run: no device sources configured; use --sim (the V4L2, HID and C-arm drivers are not wired yet)");
   RunOptions options{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) options.volume = readVolume(*flags.volume_path);
-  return runSimulated(options, stop);
+  return flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
 }
 
 int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
@@ -111,6 +113,51 @@ int commandReplay(const RunFlags& flags, const std::string& dicom_path, const st
     spdlog::info("start pose: {}", replay.pose_source);
   }
   return runReplay(replay, stop);
+}
+
+int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,
+                         double rate_hz, double seconds, const std::optional<std::string>& config_path,
+                         const std::atomic<bool>& stop) {
+  if (udp.has_value() == serial.has_value()) throw UsageError("sim angulation: give exactly one of --udp or --serial");
+  const Config config = loadConfig(config_path);
+  sim::AngulationTrajectory trajectory;
+  trajectory.from = trajectory.to = config.angulation;
+  trajectory.to.primary_deg = config.move.primary_deg;
+  trajectory.to.secondary_deg = config.move.secondary_deg;
+  trajectory.moves = config.move.enabled;
+  trajectory.start_s = config.move.start_s;
+  trajectory.duration_s = config.move.duration_s;
+
+  std::unique_ptr<drivers::AngulationSender> sender;
+  if (udp) {
+    const auto colon = udp->rfind(':');
+    if (colon == std::string::npos) throw UsageError("sim angulation: --udp wants HOST:PORT, got " + *udp);
+    int port = 0;
+    try {
+      port = std::stoi(udp->substr(colon + 1));
+    } catch (const std::exception&) {
+      throw UsageError("sim angulation: --udp port is not a number: " + *udp);
+    }
+    if (port < 1 || port > 65535) throw UsageError("sim angulation: --udp port out of range: " + *udp);
+    sender = std::make_unique<drivers::UdpAngulationSender>(udp->substr(0, colon), static_cast<std::uint16_t>(port));
+  } else {
+    sender = drivers::FdAngulationSender::openSerial(*serial, baud);
+  }
+  drivers::TrajectoryStreamOptions stream;
+  stream.rate_hz = rate_hz;
+  stream.max_samples = seconds > 0 ? static_cast<std::uint64_t>(seconds * rate_hz) : 0;
+  stream.heartbeat_interval_ns = kNsPerS;
+  std::stop_source stopper;
+  std::jthread watch([&](std::stop_token done) {  // SIGINT/SIGTERM ends the stream
+    while (!done.stop_requested() && !stop) std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    stopper.request_stop();
+  });
+  const std::uint64_t sent = drivers::streamTrajectory(
+      *sender, [&](TimeNs t) { return trajectory.at(static_cast<double>(t) / kNsPerS); }, stream,
+      stopper.get_token());
+  watch.request_stop();
+  std::cerr << "carmd: sent " << sent << " angulation samples\n";
+  return 0;
 }
 
 int commandConfig(const std::optional<std::string>& check_path) {

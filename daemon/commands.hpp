@@ -68,6 +68,10 @@ struct ExportFlags {
 // `carmd replay FILE`: flags.model_path is required; `pose_path` or a registration first.
 int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
                   const std::atomic<bool>& stop);
+// `carmd sim angulation`: the C-arm interface's twin on a real wire (bench, VM rig).
+int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,
+                         double rate_hz, double seconds, const std::optional<std::string>& config_path,
+                         const std::atomic<bool>& stop);
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop);
 int commandConfig(const std::optional<std::string>& check_path);
 int commandBenchFramePath(const BenchFlags& flags);

@@ -3,6 +3,7 @@
 #include <toml++/toml.h>
 
 #include <cmath>
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -14,7 +15,7 @@
 namespace carmd {
 namespace {
 
-enum class Kind { Int, Double, Bool, String, Vec2, Vec3 };
+enum class Kind { Int, Double, Bool, String, StringList, Vec2, Vec3 };  // String without choices: free text
 
 struct KeySpec {
   Kind kind;
@@ -84,6 +85,21 @@ const std::map<std::string, KeySpec>& schema() {
       {"overlay.line_px", {Kind::Int, 1, 16}},
       {"overlay.window", {Kind::Double, 0, 65536}},
       {"overlay.level", {Kind::Double, 0, 65536}},
+      {"input.frames", {Kind::String, 0, 0, {"v4l2"}}},
+      {"input.angulation", {Kind::String, 0, 0, {"serial", "udp"}}},
+      {"input.mirror", {Kind::String, 0, 0, {"hid", "script", "none"}}},
+      {"input.v4l2.device", {Kind::String}},
+      {"input.v4l2.formats", {Kind::StringList, 0, 0, {"GREY", "Y10", "Y12", "Y16", "YUYV", "MJPG", "MJPEG"}}},
+      {"input.v4l2.buffers", {Kind::Int, 2, 32}},
+      {"input.v4l2.fps", {Kind::Double, 0.5, 240}},
+      {"input.v4l2.no_signal_after_frames", {Kind::Double, 1, 1000}},
+      {"input.serial.device", {Kind::String}},
+      {"input.serial.baud", {Kind::Int, 1200, 4000000}},
+      {"input.udp.bind", {Kind::String}},
+      {"input.udp.port", {Kind::Int, 1, 65535}},
+      {"input.hid.device", {Kind::String}},
+      {"output.v4l2.device", {Kind::String}},
+      {"output.v4l2.format", {Kind::String, 0, 0, {"GREY", "YUYV", "RGB24", "BGR24"}}},
       {"registration.tracking", {Kind::Bool}},
       {"registration.min_vessel_fraction", {Kind::Double, 0, 1}},
       {"registration.max_from_machine_deg", {Kind::Double, 0, 90}},
@@ -139,11 +155,24 @@ void checkValue(const std::string& origin, const toml::node& node, const std::st
     case Kind::String: {
       if (!node.is_string()) fail(origin, node, key, "must be a string");
       const std::string s = node.as_string()->get();
+      if (spec.choices.empty()) return;
       for (const auto& c : spec.choices)
         if (c == s) return;
       std::string all;
       for (const auto& c : spec.choices) all += (all.empty() ? "\"" : ", \"") + c + "\"";
       fail(origin, node, key, "\"" + s + "\" is not one of " + all);
+    }
+    case Kind::StringList: {
+      const auto* arr = node.as_array();
+      if (!arr || arr->empty()) fail(origin, node, key, "must be a non-empty array of strings");
+      for (size_t i = 0; i < arr->size(); ++i) {
+        const auto* item = arr->get(i);
+        if (!item->is_string()) fail(origin, *item, key + "[" + std::to_string(i) + "]", "must be a string");
+        const std::string v = item->as_string()->get();
+        if (std::find(spec.choices.begin(), spec.choices.end(), v) == spec.choices.end())
+          fail(origin, *item, key + "[" + std::to_string(i) + "]", "\"" + v + "\" is not a known format");
+      }
+      return;
     }
     case Kind::Vec2:
     case Kind::Vec3: {
@@ -200,6 +229,11 @@ struct Reader {
   long integer(const std::string& key) const { return static_cast<long>(node(key).value<int64_t>().value()); }
   bool flag(const std::string& key) const { return node(key).value<bool>().value(); }
   std::string str(const std::string& key) const { return node(key).value<std::string>().value(); }
+  std::vector<std::string> strings(const std::string& key) const {
+    std::vector<std::string> out;
+    for (const auto& item : *node(key).as_array()) out.push_back(item.value<std::string>().value());
+    return out;
+  }
   double at(const std::string& key, size_t i) const { return node(key).as_array()->get(i)->value<double>().value(); }
 };
 
@@ -263,6 +297,21 @@ Config fromTable(const toml::table& t) {
   c.overlay.line_px = static_cast<int>(r.integer("overlay.line_px"));
   c.overlay.window = r.num("overlay.window");
   c.overlay.level = r.num("overlay.level");
+  c.input.frames = r.str("input.frames");
+  c.input.angulation = r.str("input.angulation");
+  c.input.mirror = r.str("input.mirror");
+  c.input.v4l2_device = r.str("input.v4l2.device");
+  c.input.v4l2_formats = r.strings("input.v4l2.formats");
+  c.input.v4l2_buffers = static_cast<int>(r.integer("input.v4l2.buffers"));
+  c.input.v4l2_fps = r.num("input.v4l2.fps");
+  c.input.no_signal_after_frames = r.num("input.v4l2.no_signal_after_frames");
+  c.input.serial_device = r.str("input.serial.device");
+  c.input.serial_baud = static_cast<int>(r.integer("input.serial.baud"));
+  c.input.udp_bind = r.str("input.udp.bind");
+  c.input.udp_port = static_cast<int>(r.integer("input.udp.port"));
+  c.input.hid_device = r.str("input.hid.device");
+  c.output.v4l2_device = r.str("output.v4l2.device");
+  c.output.v4l2_format = r.str("output.v4l2.format");
   c.registration.tracking = r.flag("registration.tracking");
   c.registration.min_vessel_fraction = r.num("registration.min_vessel_fraction");
   c.registration.max_from_machine_deg = r.num("registration.max_from_machine_deg");

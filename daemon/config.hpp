@@ -68,6 +68,27 @@ struct Config {
     double value_min = 0.0, value_max = 0.0;  // both 0: automatic
   } overlay;
   int egl_device = -1;
+  // Where frames, angulation and mirror input come from outside --sim, and where
+  // the composited frames go besides the recording.
+  struct Input {
+    std::string frames = "v4l2";      // v4l2
+    std::string angulation = "serial";  // serial | udp
+    std::string mirror = "hid";        // hid | script (the simulator's scripted swing) | none
+    std::string v4l2_device = "/dev/video0";  // path, card or bus name
+    std::vector<std::string> v4l2_formats = {"Y16", "Y12", "Y10", "GREY", "YUYV", "MJPG"};
+    int v4l2_buffers = 4;
+    double v4l2_fps = 15.0;
+    double no_signal_after_frames = 5.0;
+    std::string serial_device = "/dev/ttyUSB0";
+    int serial_baud = 115200;
+    std::string udp_bind = "0.0.0.0";
+    int udp_port = 5005;
+    std::string hid_device = "any";  // VID:PID, VID:PID@page:usage, usage=page:usage, /dev/hidrawN, any
+  } input;
+  struct Output {
+    std::string v4l2_device;  // e.g. a v4l2loopback node; empty: none
+    std::string v4l2_format = "YUYV";
+  } output;
   struct Registration {
     bool tracking = true;               // refine per frame on a worker thread
     double min_vessel_fraction = 2e-3;  // less vessel signal: the frame is skipped

@@ -204,6 +204,20 @@ int main(int argc, char** argv) {
   export_cmd->add_option("--config", exp.config_path, "TOML file over the embedded default")->check(CLI::ExistingFile);
   export_cmd->add_option("--seed", exp.seed, "Phantom seed (sim.seed)");
 
+  // carmd sim angulation
+  std::optional<std::string> feed_udp, feed_serial, feed_config;
+  int feed_baud = 115200;
+  double feed_rate = 50.0, feed_seconds = 0.0;
+  auto* feed_cmd = sim_cmd->add_subcommand(
+      "angulation", "Play the C-arm interface: the configured trajectory as protocol frames (serial or UDP)");
+  feed_cmd->add_option("--udp", feed_udp, "HOST:PORT to send datagrams to");
+  feed_cmd->add_option("--serial", feed_serial, "Serial device (tty) to write frames to");
+  feed_cmd->add_option("--baud", feed_baud, "Serial baud rate");
+  feed_cmd->add_option("--rate", feed_rate, "Samples per second")->check(CLI::Range(1.0, 1000.0));
+  feed_cmd->add_option("--seconds", feed_seconds, "Stop after this long (0: until interrupted)");
+  feed_cmd->add_option("--config", feed_config, "TOML file over the embedded default (carm, carm.move)")
+      ->check(CLI::ExistingFile);
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -246,6 +260,10 @@ int main(int argc, char** argv) {
       return report["status"] == "failed" ? 1 : 0;
     }
     if (*export_cmd) return commandSimExport(exp);
+    if (*feed_cmd) {
+      installSignalHandlers();
+      return commandSimAngulation(feed_udp, feed_serial, feed_baud, feed_rate, feed_seconds, feed_config, g_stop);
+    }
   } catch (const ConfigError& e) {
     std::cerr << "carmd: config: " << e.what() << "\n";
     return 2;

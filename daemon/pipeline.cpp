@@ -19,6 +19,10 @@
 #include "render/raycast_scene.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
+#include "drivers/angulation_link.hpp"
+#include "drivers/hid_source.hpp"
+#include "drivers/v4l2_capture.hpp"
+#include "drivers/v4l2_output.hpp"
 #include "drivers/xa_replay.hpp"
 #include "daemon/commands.hpp"
 #include <functional>
@@ -96,9 +100,14 @@ struct PipelineSources {
   std::function<TimeNs(std::uint64_t)> step_time;  // step mode: when output frame k is due, from the origin
 };
 
+struct PipelineSinks {
+  drivers::V4l2OutputSink* v4l2 = nullptr;           // composited frames out as a camera, or null
+  std::function<nlohmann::json()> device_summary;  // device counters and states for summary.json
+};
+
 int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRenderer* renderer, Pacer& pacer,
                 StepClock* step_clock, const PipelineSources& sources, const std::atomic<bool>& stop,
-                nlohmann::json summary) {
+                nlohmann::json summary, const PipelineSinks& sinks = {}) {
   const Config& config = options.config;
   const bool step = step_clock != nullptr;
   const VesselModel& model = *world.model;
@@ -165,6 +174,7 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
       latencies_ms.push_back(static_cast<double>(out.t_output_ns - out.t_capture_ns) / kNsPerMs);
       (out.state == OverlayState::Live ? live : out.state == OverlayState::Stale ? stale : hidden)++;
       ++out_count;
+      if (sinks.v4l2) sinks.v4l2->submit(out.bgr);  // converts a copy; never waits for the device
       if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
     }
     pacer.stop();
@@ -197,6 +207,7 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
                                {"last_status", toString(last.last_attempt.status)},
                                {"last_reason", last.last_attempt.reason}};
   }
+  if (sinks.device_summary) summary["devices"] = sinks.device_summary();
   if (renderer) {
     const LayerRendererStats rs = renderer->stats();
     summary["layer"] = {{"renderer", renderer->eglInfo().gl_renderer}, {"requests", rs.requests},
@@ -236,6 +247,39 @@ PacerChoice makePacing(bool step) {
     p.pacer = std::make_unique<RealTimePacer>();
   }
   return p;
+}
+
+// A model from a file: its own spot of interest, else its centroid.
+PipelineWorld worldOf(const VesselModel& model, const Eigen::Matrix4d& pose) {
+  PipelineWorld world;
+  world.model = &model;
+  world.machine_pose = pose;
+  if (!model.spots_of_interest.empty()) {
+    world.soi = model.spots_of_interest.front();
+    world.soi_radius_mm = model.spot_radii_mm.empty() ? 0.0 : model.spot_radii_mm.front();
+  } else {
+    for (const Eigen::Vector3d& p : model.points) world.soi += p;
+    world.soi /= static_cast<double>(std::max<size_t>(1, model.points.size()));
+  }
+  return world;
+}
+
+// The composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
+std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
+  if (config.output.v4l2_device.empty()) return nullptr;
+  drivers::V4l2OutputOptions out;
+  out.device = config.output.v4l2_device;
+  out.width = config.detector.width;
+  out.height = config.detector.height;
+  out.format = *drivers::parseOutputPixelFormat(config.output.v4l2_format);
+  out.fps = config.input.v4l2_fps;
+  return std::make_unique<drivers::V4l2OutputSink>(out);
+}
+
+nlohmann::json outputSummary(const Config& config, const drivers::V4l2OutputSink& sink) {
+  const drivers::OutputCounters oc = sink.counters();
+  return {{"device", config.output.v4l2_device}, {"submitted", oc.submitted}, {"written", oc.written},
+          {"superseded", oc.superseded},         {"not_ready", oc.not_ready}, {"errors", oc.errors}};
 }
 
 sim::MirrorScript mirrorScript(const Config& c) {
@@ -286,6 +330,83 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
                      {{"source", "simulator"}});
 }
 
+int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
+  const Config& config = options.config;
+  if (!options.model) throw UsageError("run: a --model is needed with the suite's devices (or use --sim)");
+  if (config.run.pacing == Pacing::Step) throw UsageError("run: step pacing is for the simulator and replay only");
+  if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
+  const PipelineWorld world = worldOf(*options.model, Eigen::Matrix4d::Identity());
+
+  std::unique_ptr<LayerRenderer> renderer;
+  if (config.overlay.gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
+
+  drivers::V4l2CaptureOptions capture;
+  capture.device = config.input.v4l2_device;
+  capture.width = config.detector.width;
+  capture.height = config.detector.height;
+  capture.fps = config.input.v4l2_fps;
+  capture.buffers = config.input.v4l2_buffers;
+  capture.no_signal_after_intervals = config.input.no_signal_after_frames;
+  capture.formats.clear();
+  for (const std::string& f : config.input.v4l2_formats) capture.formats.push_back(*drivers::parseCapturePixelFormat(f));
+  drivers::V4l2CaptureSource frame_source(capture);
+  spdlog::info("frames: {}", frame_source.name());
+
+  drivers::AngulationLinkOptions link;
+  link.stale_after_ns = static_cast<TimeNs>(config.stale_after_ms * kNsPerMs);
+  std::unique_ptr<drivers::AngulationLinkSource> carm_source;
+  if (config.input.angulation == "udp") {
+    drivers::UdpAngulationConfig udp;
+    udp.bind_address = config.input.udp_bind;
+    udp.port = static_cast<std::uint16_t>(config.input.udp_port);
+    udp.link = link;
+    carm_source = std::make_unique<drivers::UdpAngulationSource>(udp);
+  } else {
+    drivers::SerialAngulationConfig serial;
+    serial.device_path = config.input.serial_device;
+    serial.baud = config.input.serial_baud;
+    serial.link = link;
+    carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
+  }
+
+  RealTimePacer pacer;
+  std::unique_ptr<Source<MirrorInput>> input_source;
+  drivers::HidMirrorSource* hid = nullptr;
+  if (config.input.mirror == "hid") {
+    drivers::HidSourceConfig hc;
+    hc.selector = drivers::HidSelector::parse(config.input.hid_device);
+    auto source = std::make_unique<drivers::HidMirrorSource>(hc);
+    hid = source.get();
+    input_source = std::move(source);
+  } else if (config.input.mirror == "script") {
+    input_source = std::make_unique<sim::SimMirrorInputSource>(mirrorScript(config), pacer);
+  } else {
+    input_source = std::make_unique<IdleSource<MirrorInput>>("no mirror input");
+  }
+
+  std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);
+
+  PipelineSinks sinks;
+  sinks.v4l2 = v4l2_out.get();
+  sinks.device_summary = [&] {
+    const drivers::CaptureCounters cc = frame_source.counters();
+    const drivers::LinkStatus ls = carm_source->status();
+    nlohmann::json d = {
+        {"capture", {{"device", frame_source.format().path}, {"state", toString(frame_source.state())},
+                     {"frames", cc.frames}, {"drops", cc.drops}, {"corrupt", cc.corrupt}, {"wrong_size", cc.wrong_size},
+                     {"reopens", cc.reopens}, {"no_signal", cc.no_signal}, {"dequeue_stamped", cc.dequeue_stamped},
+                     {"last_error", frame_source.lastError()}}},
+        {"angulation", {{"link", carm_source->name()}, {"health", toString(ls.health)},
+                        {"last_problem", ls.last_problem}}},
+    };
+    if (hid) d["mirror"] = {{"state", toString(hid->state())}, {"problem", hid->lastProblem()}};
+    if (v4l2_out) d["v4l2_output"] = outputSummary(config, *v4l2_out);
+    return d;
+  };
+  PipelineSources sources{&frame_source, carm_source.get(), input_source.get(), {}};
+  return runPipeline(options, world, renderer.get(), pacer, nullptr, sources, stop, {{"source", "devices"}}, sinks);
+}
+
 int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   RunOptions options = replay.run;
   if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
@@ -300,16 +421,7 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   config.bits = run->frames.front().bits;
   if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
 
-  PipelineWorld world;
-  world.model = &*replay.model;
-  world.machine_pose = replay.pose;
-  if (!world.model->spots_of_interest.empty()) {
-    world.soi = world.model->spots_of_interest.front();
-    world.soi_radius_mm = world.model->spot_radii_mm.empty() ? 0.0 : world.model->spot_radii_mm.front();
-  } else {
-    for (const Eigen::Vector3d& p : world.model->points) world.soi += p;
-    world.soi /= static_cast<double>(world.model->points.size());
-  }
+  PipelineWorld world = worldOf(*replay.model, replay.pose);
 
   std::unique_ptr<LayerRenderer> renderer;
   if (config.overlay.gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
@@ -321,6 +433,10 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   sim::SimMirrorInputSource input_source(mirrorScript(config), *pacing.pacer);
   PipelineSources sources{&frame_source, &carm_source, &input_source,
                           [run](std::uint64_t k) { return drivers::replayTime(*run, k); }};
+  std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);
+  PipelineSinks sinks;
+  sinks.v4l2 = v4l2_out.get();
+  if (v4l2_out) sinks.device_summary = [&] { return nlohmann::json{{"v4l2_output", outputSummary(config, *v4l2_out)}}; };
   nlohmann::json summary = {{"source", "replay"},
                             {"file", replay.dicom_path},
                             {"run_frames", run->frames.size()},
@@ -328,7 +444,7 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
                             {"table_mm", toJson(table)},
                             {"soi", world.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
                             {"renderer", renderer ? "gl" : "cpu"}};
-  return runPipeline(options, world, renderer.get(), *pacing.pacer, pacing.step_clock, sources, stop, summary);
+  return runPipeline(options, world, renderer.get(), *pacing.pacer, pacing.step_clock, sources, stop, summary, sinks);
 }
 
 }  // namespace carmd

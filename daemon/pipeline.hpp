@@ -30,6 +30,10 @@ sim::ScenarioParams scenarioParams(const Config& config);
 // (SIGINT/SIGTERM). Returns the process exit code.
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop);
 
+// The suite's devices: V4L2 capture, the C-arm link (serial or UDP), HID mirror
+// control (or the script, or none), and optionally a V4L2 output; `model` is needed.
+int runDevices(const RunOptions& options, const std::atomic<bool>& stop);
+
 // A recorded DICOM XA run through the whole pipeline: its frames at their recorded
 // times (or stepped), its per-frame angulation, the model registered from `pose`
 // and tracked per frame, the scripted mirror input. run.frames = 0 plays the run once.

@@ -224,6 +224,11 @@ std::string registerReportText(const json& r) {
   if (!r["reason"].get<std::string>().empty()) os << " (" << r["reason"].get<std::string>() << ")";
   os << "\n";
   for (const json& v : r["views"]) {
+    if (v["final"]["points_in_field"].get<int>() == 0) {
+      os << "  " << v["file"].get<std::string>() << " frame " << v["frame"]
+         << ": no model point projects into the field at the reported pose\n";
+      continue;
+    }
     os << "  " << v["file"].get<std::string>() << " frame " << v["frame"] << ": mean reprojection "
        << v["initial"]["mean_mm_detector"].get<double>() << " -> " << v["final"]["mean_mm_detector"].get<double>()
        << " mm at the detector (" << v["final"]["mean_mm_isocentre"].get<double>() << " mm at the isocentre, median "

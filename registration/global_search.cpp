@@ -179,25 +179,32 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     if (distinct) picked.push_back(&scored[i]);
   }
 
+  // Candidates are refined without the quality gate (a wrong orientation is told
+  // apart by its score, not refused early); the winner is refined once more with
+  // the caller's parameters, whose checks give the status.
   RefineParams wide = refine;
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
+  wide.weak_inlier_fraction = 0.0;
   double best_score = std::numeric_limits<double>::infinity();
+  Eigen::Matrix4d best_pose = Eigen::Matrix4d::Identity();
   for (const Scored* s : picked) {
     Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
     start.topLeftCorner<3, 3>() = s->R;
     start.topRightCorner<3, 1>() = s->t;
-    RefineResult r = refineViews(model, views, start, wide);
+    const RefineResult r = refineViews(model, views, start, wide);
     ++out.candidates_refined;
     if (r.record.status == RegistrationStatus::Failed) continue;
     const double score = truncatedScore(posedPoints(pts, r.record.pose), views, 0, search.truncate_px);
     if (score < best_score) {
       best_score = score;
-      out.best = std::move(r);
+      best_pose = r.record.pose;
       out.start_pose = start;
     }
   }
-  if (!std::isfinite(best_score)) {
+  if (std::isfinite(best_score)) {
+    out.best = refineViews(model, views, best_pose, refine);
+  } else {
     out.best.record.status = RegistrationStatus::Failed;
     out.best.record.reason = "no orientation candidate refined successfully";
   }

@@ -17,7 +17,7 @@ struct GlobalSearchParams {
   int rotation_samples = 6000;  // uniform over SO(3): ~13 deg between neighbours
   int shifted_candidates = 200;  // best orientations whose shift is then solved (coarsest level)
   int candidates = 16;           // best of those refined with refineViews
-  double truncate_px = 24.0;    // full-res px: a point's score saturates beyond this
+  double truncate_px = 12.0;    // full-res px: a point's score saturates beyond this
   int max_points = 150;         // model points used for scoring
   std::uint32_t seed = 1;       // the sample set is deterministic
 };

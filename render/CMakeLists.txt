@@ -20,3 +20,6 @@ add_library(carmd_render
 )
 target_include_directories(carmd_render PUBLIC ${OpenCV_INCLUDE_DIRS} PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_render PUBLIC carmd_core Threads::Threads ${OpenCV_LIBS} PRIVATE OpenGL::EGL OpenGL::OpenGL glm::glm ZLIB::ZLIB DCMTK::DCMTK)
+if(NOT "display" IN_LIST CARMD_SKIP_AREAS)
+  include(${CMAKE_CURRENT_LIST_DIR}/display.cmake OPTIONAL)
+endif()

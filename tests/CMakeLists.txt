@@ -101,9 +101,21 @@ target_compile_definitions(carmd_hil_angulation_tests PRIVATE CARMD_SHARED_DATA=
 add_dependencies(carmd_hil_angulation_tests carmd_hil_angulation_feeder)
 gtest_discover_tests(carmd_hil_angulation_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
 
+# The daemon binary on the guest's devices: vivid capture, UDP angulation, and a
+# replay written into v4l2loopback captured back (the bench path end to end).
+add_executable(carmd_hil_daemon_tests test_hil_daemon.cpp)
+target_link_libraries(carmd_hil_daemon_tests PRIVATE carmd_core GTest::gtest_main nlohmann_json::nlohmann_json)
+target_compile_definitions(carmd_hil_daemon_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>"
+                                                          CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+add_dependencies(carmd_hil_daemon_tests carmd)
+gtest_discover_tests(carmd_hil_daemon_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
+
 # Test areas under construction (folded in here once done).
 foreach(area itk)
   if(NOT area IN_LIST CARMD_SKIP_AREAS)
     include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
   endif()
 endforeach()
+if(NOT "display" IN_LIST CARMD_SKIP_AREAS)
+  include(${CMAKE_CURRENT_LIST_DIR}/display.cmake OPTIONAL)
+endif()

@@ -1,0 +1,131 @@
+// The daemon on real kernel devices, inside the HIL VM (tests/vm): `carmd run`
+// capturing from vivid with the C-arm angulation over UDP from `carmd sim
+// angulation`, and the bench path end to end: `carmd replay` of a real GE run
+// writing its composited frames into v4l2loopback while `carmd run` captures them.
+// Outside the guest every test skips saying why.
+#include <gtest/gtest.h>
+#include <net/if.h>
+#include <signal.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "cli_support.hpp"
+
+namespace fs = std::filesystem;
+using carmd::test::freshDir;
+using carmd::test::readJson;
+using carmd::test::readJsonl;
+using carmd::test::runCarmd;
+
+namespace {
+
+// GTEST_SKIP only returns from the function it is in: a macro, used in each test.
+#define CARMD_REQUIRE_GUEST()                                                                   \
+  do {                                                                                          \
+    if (!std::getenv("CARMD_HIL_GUEST"))                                                        \
+      GTEST_SKIP() << "not in the HIL VM (CARMD_HIL_GUEST unset): run ctest -L '^hil$'";        \
+  } while (false)
+
+// The guest boots with no network configured: UDP on 127.0.0.1 needs lo up.
+void bringLoopbackUp() {
+  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+  ASSERT_GE(fd, 0);
+  ifreq ifr{};
+  std::strncpy(ifr.ifr_name, "lo", IFNAMSIZ - 1);
+  ASSERT_EQ(ioctl(fd, SIOCGIFFLAGS, &ifr), 0) << std::strerror(errno);
+  ifr.ifr_flags = static_cast<short>(ifr.ifr_flags | IFF_UP);
+  ASSERT_EQ(ioctl(fd, SIOCSIFFLAGS, &ifr), 0) << std::strerror(errno);
+  close(fd);
+}
+
+// A carmd process in the background, stopped (SIGTERM) and reaped on scope exit.
+class Background {
+ public:
+  explicit Background(const std::string& args) {
+    pid_ = fork();
+    if (pid_ == 0) {
+      const std::string cmd = std::string(CARMD_BIN) + " " + args + " >/tmp/carmd-bg.log 2>&1";
+      execl("/bin/sh", "sh", "-c", ("exec " + cmd).c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+  }
+  ~Background() {
+    if (pid_ > 0) {
+      kill(pid_, SIGTERM);
+      int status = 0;
+      waitpid(pid_, &status, 0);
+    }
+  }
+  Background(const Background&) = delete;
+  Background& operator=(const Background&) = delete;
+
+ private:
+  pid_t pid_ = -1;
+};
+
+const std::string kData = CARMD_SHARED_DATA;
+
+}  // namespace
+
+TEST(HilDaemon, RunCapturesVividWithAngulationOverUdp) {
+  CARMD_REQUIRE_GUEST();
+  bringLoopbackUp();
+  const fs::path dir = freshDir("hil-run");
+  Background carm("sim angulation --udp 127.0.0.1:5011 --rate 50 --seconds 60");
+  const auto r = runCarmd("run --model " + kData + "/xa-phantom/centerlines.vtk --frames 15 --record " + dir.string() +
+                          " --set 'input.v4l2.device=\"vivid\"' --set 'input.v4l2.formats=[\"GREY\",\"YUYV\"]'"
+                          " --set input.v4l2.fps=30.0 --set detector.width=640 --set detector.height=360"
+                          " --set 'input.angulation=\"udp\"' --set 'input.udp.bind=\"127.0.0.1\"'"
+                          " --set input.udp.port=5011 --set 'input.mirror=\"script\"' --set 'overlay.renderer=\"cpu\"'");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto recs = readJsonl(dir / "frames.jsonl");
+  ASSERT_EQ(recs.size(), 15u);
+  const auto s = readJson(dir / "summary.json");
+  EXPECT_EQ(s["source"], "devices");
+  EXPECT_GE(s["devices"]["capture"]["frames"].get<int>(), 15) << s["devices"];
+  EXPECT_EQ(s["devices"]["angulation"]["health"], "receiving") << s["devices"];
+  // The angulation arrives: frames after the first few are live (fresh geometry).
+  EXPECT_GT(s["overlay_states"]["live"].get<int>(), 5) << s["overlay_states"];
+  for (size_t i = 1; i < recs.size(); ++i)
+    EXPECT_GT(recs[i]["t_capture_ns"].get<std::int64_t>(), recs[i - 1]["t_capture_ns"].get<std::int64_t>());
+  fs::remove_all(dir);
+}
+
+TEST(HilDaemon, ReplayIntoV4l2LoopbackIsCapturedByRun) {
+  CARMD_REQUIRE_GUEST();
+  bringLoopbackUp();
+  const fs::path dir = freshDir("hil-bench");
+  fs::create_directories(dir);
+  const std::string d = kData + "/xa-phantom/";
+  // Two views the global search registers (IM2 + IM8, measured 0.56 / 0.49 mm).
+  const auto reg = runCarmd("register --json --model " + d + "centerlines.vtk --dicom " + d + "IM2.dcm " + d + "IM8.dcm");
+  ASSERT_EQ(reg.exit_code, 0) << reg.output;
+  std::ofstream(dir / "pose.json") << reg.output;
+
+  // The replay loops the 14-frame run at its recorded 15 fps into the loopback.
+  Background replay("replay " + d + "IM1.dcm --model " + d + "centerlines.vtk --pose " + (dir / "pose.json").string() +
+                    " --frames 600 --set 'output.v4l2.device=\"carmd-loopback\"' --set 'output.v4l2.format=\"GREY\"'");
+  Background carm("sim angulation --udp 127.0.0.1:5012 --rate 50 --seconds 60");
+  sleep(3);  // the loopback has a format once the writer wrote its first frame
+  const auto r = runCarmd("run --model " + d + "centerlines.vtk --frames 20 --record " + (dir / "rec").string() +
+                          " --set 'input.v4l2.device=\"carmd-loopback\"' --set 'input.v4l2.formats=[\"GREY\"]'"
+                          " --set 'input.angulation=\"udp\"' --set 'input.udp.bind=\"127.0.0.1\"'"
+                          " --set input.udp.port=5012 --set 'input.mirror=\"none\"' --set 'overlay.renderer=\"cpu\"'"
+                          " --set registration.tracking=false");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto recs = readJsonl(dir / "rec" / "frames.jsonl");
+  ASSERT_EQ(recs.size(), 20u);
+  const auto s = readJson(dir / "rec" / "summary.json");
+  EXPECT_GE(s["devices"]["capture"]["frames"].get<int>(), 20) << s["devices"];
+  EXPECT_EQ(s["devices"]["capture"]["corrupt"].get<int>(), 0) << s["devices"];
+  fs::remove_all(dir);
+}
