@@ -28,6 +28,9 @@
 #include <vector>
 
 #include "daemon/register.hpp"
+#ifdef CARMD_HAVE_ITK
+#include "registration/itk_peer.hpp"
+#endif
 #include "registration/refine.hpp"
 #include "registration/vessel_features.hpp"
 #include "registration/vtk_centerlines.hpp"
@@ -97,6 +100,7 @@ double median(std::vector<double> v) { return quantiles(std::move(v)).median; }
 
 struct SimFrame {
   RegistrationView view;
+  GreyImage image;  // the frame itself, for the intensity-based peer
   size_t view_index = 0;
   double features_ms = 0.0;
 };
@@ -128,9 +132,9 @@ SimFrame exposeFrame(const sim::ConditionFrames& source, const SimWorld& w, size
   SimFrame f;
   f.view_index = view_index;
   f.view.view = w.views[view_index];
-  const GreyImage image = source.expose(f.view.view, index);
+  f.image = source.expose(f.view.view, index);
   const auto t0 = Clock::now();
-  f.view.maps = computeFeatureMaps(image);
+  f.view.maps = computeFeatureMaps(f.image);
   f.features_ms = msSince(t0);
   return f;
 }
@@ -240,6 +244,49 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
           {"features_ms", quantilesJson(features_ms)}};
 }
 
+// The ITK intensity-based peer (normalized correlation of a ray-cast DRR) and
+// carmd's feature-based refinement on the same frames and start poses, starts
+// 0-10 mm initial mTRE (a subset: the peer takes seconds per case).
+json peerCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& single, int cases, std::uint64_t seed) {
+#ifdef CARMD_HAVE_ITK
+  sim::Rng rng(seed);
+  std::vector<double> carmd_ms, itk_ms, carmd_mtre, itk_mtre, initial;
+  int carmd_ok = 0, itk_ok = 0;
+  for (int i = 0; i < cases; ++i) {
+    const SimFrame& f = single[static_cast<size_t>(i) % single.size()].front();
+    const double requested = (i % 5 + rng.uniform()) * kBinMm;
+    const sim::Perturbation start = sim::perturbationWithTargetError(
+        rng, w.targets, requested, {}, std::array{f.view.view.u, f.view.view.v});
+    initial.push_back(start.mtre_mm);
+    auto t0 = Clock::now();
+    const RegistrationRecord rec = refineSingleView(w.scenario.model, f.view.view, f.view.maps, start.pose);
+    carmd_ms.push_back(msSince(t0) + f.features_ms);  // cold: the peer has no prebuilt maps either
+    carmd_mtre.push_back(sim::meanTargetError(w.targets, rec.pose));
+    carmd_ok += carmd_mtre.back() < kSuccessMm;
+    const ItkPeerResult peer = itkIntensityRegister(w.scenario.volume, f.view.view, f.image, start.pose);
+    itk_ms.push_back(peer.seconds * 1e3);
+    itk_mtre.push_back(sim::meanTargetError(w.targets, peer.pose));
+    itk_ok += itk_mtre.back() < kSuccessMm;
+  }
+  const double carmd_time = median(carmd_ms), itk_time = median(itk_ms);
+  return {{"method", "ITK: RayCastInterpolateImageFunction DRR, NormalizedCorrelation metric, Powell, 3 levels, "
+                     "5 DoF (depth frozen), itkIntensityRegister"},
+          {"cases", cases},
+          {"initial_mtre_mm", quantilesJson(initial)},
+          {"carmd", {{"ms", quantilesJson(carmd_ms)}, {"final_mtre_mm", quantilesJson(carmd_mtre)}, {"successes", carmd_ok}}},
+          {"itk", {{"ms", quantilesJson(itk_ms)}, {"final_mtre_mm", quantilesJson(itk_mtre)}, {"successes", itk_ok}}},
+          {"time_ratio_itk_over_carmd", carmd_time > 0 ? itk_time / carmd_time : 0.0},
+          {"median_mtre_ratio_itk_over_carmd",
+           median(carmd_mtre) > 0 ? median(itk_mtre) / median(carmd_mtre) : 0.0}};
+#else
+  (void)w;
+  (void)single;
+  (void)cases;
+  (void)seed;
+  return nullptr;
+#endif
+}
+
 json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>& all_warm, std::vector<double>& all_cold) {
   const SimWorld w = buildWorld();
   {  // Warm-up, untimed: first calls pay for allocations and library set-up.
@@ -294,6 +341,8 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
     j["unfilled_segment_fraction"] = unfilled;
     j["faded_point_fraction"] = faded;
     j["building_frames_ms"] = frames_ms;
+    if (condition == sim::FrameCondition::Clean || condition == sim::FrameCondition::Noise)
+      j["peer"] = peerCases(w, single, o.quick ? 2 : 8, sim::mixSeed(o.seed, 0x9EE4ull + static_cast<std::uint64_t>(condition)));
     conditions.push_back(j);
 
     if (!joint_frames.empty()) {
@@ -554,6 +603,19 @@ json loadAverage() {
 
 }  // namespace
 
+// The peer's figures over the conditions it ran on, or null without ITK.
+json peerSummary(const json& simulated) {
+  json out = json::object();
+  for (const json& c : simulated["conditions"])
+    if (c.contains("peer") && !c["peer"].is_null())
+      out[c["name"].get<std::string>()] = {{"time_ratio_itk_over_carmd", c["peer"]["time_ratio_itk_over_carmd"]},
+                                           {"median_mtre_ratio_itk_over_carmd", c["peer"]["median_mtre_ratio_itk_over_carmd"]},
+                                           {"carmd_successes", c["peer"]["carmd"]["successes"]},
+                                           {"itk_successes", c["peer"]["itk"]["successes"]},
+                                           {"cases", c["peer"]["cases"]}};
+  return out.empty() ? json(nullptr) : out;
+}
+
 json benchRegister(const BenchRegisterOptions& options) {
   const auto t0 = Clock::now();
   const json load_before = loadAverage();
@@ -569,10 +631,14 @@ json benchRegister(const BenchRegisterOptions& options) {
           {"simulated", simulated},
           {"real_phantom", real},
           {"targets", targetsJson(simulated, real, warm, cold)},
-          {"peer", nullptr},
+          {"peer", peerSummary(simulated)},
           {"peer_note",
-           "reserved for the ITK intensity-based peer (registration/itk_peer.hpp, itkIntensityRegister, built with "
-           "CARMD_HAVE_ITK): its time and mTRE on the same cases and the ratios to these figures go here"},
+#ifdef CARMD_HAVE_ITK
+           "ITK intensity-based 2D/3D registration on a subset of the clean and noise cases (same frames and starts); "
+           "carmd's time is cold (features + refinement)"},
+#else
+           "built without ITK: install it (scripts/setup-itk.sh) and rebuild to run the intensity-based peer"},
+#endif
           {"load_average_1min", {{"start", load_before}, {"end", loadAverage()}}},
           {"total_ms", msSince(t0)}};
 }

@@ -11,7 +11,5 @@ target_link_libraries(carmd_registration PUBLIC carmd_core PRIVATE Ceres::ceres 
                                          ZLIB::ZLIB EXPAT::EXPAT)
 target_include_directories(carmd_registration PRIVATE ${OpenCV_INCLUDE_DIRS})
 
-# The ITK intensity-based peer, built only where ITK is installed (folded in once done).
-if(NOT "itk" IN_LIST CARMD_SKIP_AREAS)
-  include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake OPTIONAL)
-endif()
+# The ITK intensity-based peer, built only where ITK is installed (a benchmark option).
+include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake)

@@ -110,12 +110,8 @@ target_compile_definitions(carmd_hil_daemon_tests PRIVATE CARMD_BIN="$<TARGET_FI
 add_dependencies(carmd_hil_daemon_tests carmd)
 gtest_discover_tests(carmd_hil_daemon_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
 
-# Test areas under construction (folded in here once done).
-foreach(area itk)
-  if(NOT area IN_LIST CARMD_SKIP_AREAS)
-    include(${CMAKE_CURRENT_LIST_DIR}/${area}.cmake OPTIONAL)
-  endif()
-endforeach()
+# The ITK peer's tests, where registration/itk.cmake built it.
+include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake)
 if(NOT "display" IN_LIST CARMD_SKIP_AREAS)
   include(${CMAKE_CURRENT_LIST_DIR}/display.cmake OPTIONAL)
 endif()
