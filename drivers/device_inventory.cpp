@@ -1,5 +1,7 @@
 #include "drivers/device_inventory.hpp"
 
+#include "drivers/hid_source.hpp"
+
 #include <fcntl.h>
 #include <hidapi/hidapi.h>
 #include <libusb-1.0/libusb.h>
@@ -16,12 +18,6 @@
 namespace carmd::drivers {
 namespace {
 
-std::string narrow(const wchar_t* w) {
-  if (!w) return {};
-  std::string out;
-  for (; *w; ++w) out.push_back(*w < 128 ? static_cast<char>(*w) : '?');
-  return out;
-}
 
 std::string fixedString(const __u8* s, size_t n) {
   return std::string(reinterpret_cast<const char*>(s), strnlen(reinterpret_cast<const char*>(s), n));
@@ -64,7 +60,7 @@ void listHid(DeviceInventory& inv) {
   hid_device_info* all = hid_enumerate(0, 0);
   for (const hid_device_info* d = all; d; d = d->next) {
     inv.hid.push_back({d->path ? d->path : "", d->vendor_id, d->product_id, d->usage_page, d->usage,
-                       d->interface_number, narrow(d->product_string)});
+                       d->interface_number, narrowHidString(d->product_string)});
   }
   hid_free_enumeration(all);
   hid_exit();

@@ -17,14 +17,16 @@
 #include "core/time.hpp"
 
 namespace carmd::drivers {
-namespace {
 
-std::string narrow(const wchar_t* w) {
+std::string narrowHidString(const wchar_t* w) {
   if (!w) return {};
   std::string out;
   for (; *w; ++w) out.push_back(*w < 128 ? static_cast<char>(*w) : '?');
   return out;
 }
+
+namespace {
+
 
 std::string hex4(std::uint16_t v) {
   char buf[8];
@@ -71,7 +73,7 @@ class HidapiConnection final : public HidConnection {
     return hid_read_timeout(device_, buffer.data(), buffer.size(), timeout_ms);
   }
   std::string lastError() const override {
-    const std::string e = narrow(hid_error(device_));
+    const std::string e = narrowHidString(hid_error(device_));
     return e.empty() ? "unknown hidapi error" : e;
   }
 
@@ -89,7 +91,8 @@ class HidapiBackend final : public HidBackend {
     hid_device_info* all = hid_enumerate(0, 0);
     for (const hid_device_info* d = all; d; d = d->next) {
       out.push_back({d->path ? d->path : "", d->vendor_id, d->product_id, d->usage_page, d->usage, d->interface_number,
-                     narrow(d->manufacturer_string), narrow(d->product_string), narrow(d->serial_number)});
+                     narrowHidString(d->manufacturer_string), narrowHidString(d->product_string),
+                     narrowHidString(d->serial_number)});
     }
     hid_free_enumeration(all);
     return out;
@@ -106,7 +109,7 @@ class HidapiBackend final : public HidBackend {
     }
     hid_device* device = hid_open_path(path.c_str());
     if (!device) {
-      error = narrow(hid_error(nullptr));
+      error = narrowHidString(hid_error(nullptr));
       if (error.empty()) error = std::strerror(errno);
       return nullptr;
     }

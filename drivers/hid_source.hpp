@@ -61,6 +61,9 @@ struct HidSelector {
 std::optional<HidDeviceInfo> selectHidDevice(const std::vector<HidDeviceInfo>& devices, const HidSelector& selector);
 
 // Problems reaching a device node (open, ioctl, sysfs): the message names the path.
+// hidapi's wide strings (product, manufacturer, errors) as ASCII: others become '?'.
+std::string narrowHidString(const wchar_t* w);
+
 class HidDeviceError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
