@@ -100,6 +100,12 @@ const std::map<std::string, KeySpec>& schema() {
       {"input.hid.device", {Kind::String}},
       {"output.v4l2.device", {Kind::String}},
       {"output.v4l2.format", {Kind::String, 0, 0, {"GREY", "YUYV", "RGB24", "BGR24"}}},
+      {"output.display.kind", {Kind::String, 0, 0, {"none", "window", "kms"}}},
+      {"output.display.drm_device", {Kind::String}},
+      {"output.display.connector", {Kind::String}},
+      {"output.display.width", {Kind::Int, 64, 16384}},
+      {"output.display.height", {Kind::Int, 64, 16384}},
+      {"output.display.fullscreen", {Kind::Bool}},
       {"registration.tracking", {Kind::Bool}},
       {"registration.min_vessel_fraction", {Kind::Double, 0, 1}},
       {"registration.max_from_machine_deg", {Kind::Double, 0, 90}},
@@ -312,6 +318,12 @@ Config fromTable(const toml::table& t) {
   c.input.hid_device = r.str("input.hid.device");
   c.output.v4l2_device = r.str("output.v4l2.device");
   c.output.v4l2_format = r.str("output.v4l2.format");
+  c.output.display = r.str("output.display.kind");
+  c.output.drm_device = r.str("output.display.drm_device");
+  c.output.connector = r.str("output.display.connector");
+  c.output.window_width = static_cast<int>(r.integer("output.display.width"));
+  c.output.window_height = static_cast<int>(r.integer("output.display.height"));
+  c.output.fullscreen = r.flag("output.display.fullscreen");
   c.registration.tracking = r.flag("registration.tracking");
   c.registration.min_vessel_fraction = r.num("registration.min_vessel_fraction");
   c.registration.max_from_machine_deg = r.num("registration.max_from_machine_deg");

@@ -88,6 +88,11 @@ struct Config {
   struct Output {
     std::string v4l2_device;  // e.g. a v4l2loopback node; empty: none
     std::string v4l2_format = "YUYV";
+    std::string display = "none";  // none | window (X11) | kms (DRM/KMS, no X server)
+    std::string drm_device = "/dev/dri/card0";
+    std::string connector;  // kms: empty = the first connected
+    int window_width = 1024, window_height = 1024;
+    bool fullscreen = false;
   } output;
   struct Registration {
     bool tracking = true;               // refine per frame on a worker thread

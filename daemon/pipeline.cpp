@@ -16,6 +16,7 @@
 #include "daemon/json_eigen.hpp"
 #include "daemon/recorder.hpp"
 #include "registration/tracker.hpp"
+#include "render/display_sink.hpp"
 #include "render/raycast_scene.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
@@ -102,6 +103,7 @@ struct PipelineSources {
 
 struct PipelineSinks {
   drivers::V4l2OutputSink* v4l2 = nullptr;           // composited frames out as a camera, or null
+  DisplaySink* display = nullptr;                    // a window or the KMS screen, or null
   std::function<nlohmann::json()> device_summary;  // device counters and states for summary.json
 };
 
@@ -175,6 +177,7 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
       (out.state == OverlayState::Live ? live : out.state == OverlayState::Stale ? stale : hidden)++;
       ++out_count;
       if (sinks.v4l2) sinks.v4l2->submit(out.bgr);  // converts a copy; never waits for the device
+      if (sinks.display) sinks.display->show(out.bgr);  // a copy for its present thread
       if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
     }
     pacer.stop();
@@ -208,6 +211,13 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
                                {"last_reason", last.last_attempt.reason}};
   }
   if (sinks.device_summary) summary["devices"] = sinks.device_summary();
+  if (sinks.display) {
+    const DisplayCounters dc = sinks.display->counters();
+    summary["display"] = {{"kind", config.output.display},  {"state", toString(sinks.display->state())},
+                          {"reason", sinks.display->stateReason()}, {"accepted", dc.accepted},
+                          {"presented", dc.presented},       {"superseded", dc.superseded},
+                          {"rejected", dc.rejected}};
+  }
   if (renderer) {
     const LayerRendererStats rs = renderer->stats();
     summary["layer"] = {{"renderer", renderer->eglInfo().gl_renderer}, {"requests", rs.requests},
@@ -276,6 +286,19 @@ std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
   return std::make_unique<drivers::V4l2OutputSink>(out);
 }
 
+// The configured display: a window for the bench or the KMS screen for the kiosk.
+std::unique_ptr<DisplaySink> openDisplaySink(const Config& config) {
+  if (config.output.display == "none") return nullptr;
+  DisplayOptions d;
+  d.kind = config.output.display;
+  d.drm_device = config.output.drm_device;
+  d.connector = config.output.connector;
+  d.width = config.output.window_width;
+  d.height = config.output.window_height;
+  d.fullscreen = config.output.fullscreen;
+  return openDisplay(d);
+}
+
 nlohmann::json outputSummary(const Config& config, const drivers::V4l2OutputSink& sink) {
   const drivers::OutputCounters oc = sink.counters();
   return {{"device", config.output.v4l2_device}, {"submitted", oc.submitted}, {"written", oc.written},
@@ -326,8 +349,11 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   const TimeNs frame_period = periodFromRateNs(config.sim.fps);
   PipelineSources sources{&frame_source, &carm_source, &input_source,
                           [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; }};
+  const std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);
+  const std::unique_ptr<DisplaySink> display = openDisplaySink(config);
+  PipelineSinks sinks{v4l2_out.get(), display.get(), {}};
   return runPipeline(options, world, renderer.get(), *pacing.pacer, pacing.step_clock, sources, stop,
-                     {{"source", "simulator"}});
+                     {{"source", "simulator"}}, sinks);
 }
 
 int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
@@ -386,8 +412,10 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
 
   std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);
 
+  const std::unique_ptr<DisplaySink> display = openDisplaySink(config);
   PipelineSinks sinks;
   sinks.v4l2 = v4l2_out.get();
+  sinks.display = display.get();
   sinks.device_summary = [&] {
     const drivers::CaptureCounters cc = frame_source.counters();
     const drivers::LinkStatus ls = carm_source->status();
@@ -434,8 +462,10 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   PipelineSources sources{&frame_source, &carm_source, &input_source,
                           [run](std::uint64_t k) { return drivers::replayTime(*run, k); }};
   std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);
+  const std::unique_ptr<DisplaySink> display = openDisplaySink(config);
   PipelineSinks sinks;
   sinks.v4l2 = v4l2_out.get();
+  sinks.display = display.get();
   if (v4l2_out) sinks.device_summary = [&] { return nlohmann::json{{"v4l2_output", outputSummary(config, *v4l2_out)}}; };
   nlohmann::json summary = {{"source", "replay"},
                             {"file", replay.dicom_path},

@@ -20,6 +20,14 @@ add_library(carmd_render
 )
 target_include_directories(carmd_render PUBLIC ${OpenCV_INCLUDE_DIRS} PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_render PUBLIC carmd_core Threads::Threads ${OpenCV_LIBS} PRIVATE OpenGL::EGL OpenGL::OpenGL glm::glm ZLIB::ZLIB DCMTK::DCMTK)
-if(NOT "display" IN_LIST CARMD_SKIP_AREAS)
-  include(${CMAKE_CURRENT_LIST_DIR}/display.cmake OPTIONAL)
-endif()
+# The display sinks (render/display_sink.hpp): an X11 window and DRM/KMS + GBM, both
+# through EGL + OpenGL. Debian: libx11-dev libgbm-dev libdrm-dev (xvfb for the tests).
+# GLOBAL: the display tests link them too (X11 to read the window back, libdrm the scanout).
+pkg_check_modules(CARMD_X11 REQUIRED IMPORTED_TARGET GLOBAL x11)
+pkg_check_modules(CARMD_GBM REQUIRED IMPORTED_TARGET GLOBAL gbm)
+pkg_check_modules(CARMD_DRM REQUIRED IMPORTED_TARGET GLOBAL libdrm)
+target_sources(carmd_render PRIVATE
+  display_sink.cpp
+  display_x11.cpp
+  display_kms.cpp)
+target_link_libraries(carmd_render PRIVATE PkgConfig::CARMD_X11 PkgConfig::CARMD_GBM PkgConfig::CARMD_DRM)

@@ -11,13 +11,14 @@
 #include <vector>
 
 namespace carmd {
-namespace {
 
 std::string eglErrorText() {
   std::ostringstream os;
   os << "EGL error 0x" << std::hex << eglGetError();
   return os.str();
 }
+
+namespace {
 
 template <class F>
 F eglProc(const char* name) {

@@ -16,6 +16,9 @@ class RenderError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// The calling thread's last EGL error, as text for an error message.
+std::string eglErrorText();
+
 struct EglInfo {
   std::string platform;  // "device" or "surfaceless"
   int device_index = -1;

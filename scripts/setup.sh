@@ -11,6 +11,8 @@ packages=(
   libopencv-dev libceres-dev libglm-dev libeigen3-dev
   # rendering: EGL + GL through glvnd, Mesa llvmpipe for machines without a GPU
   libegl-dev libgl-dev libopengl-dev libgles-dev libegl-mesa0 libgl1-mesa-dri
+  # display sinks: an X11 window (Xvfb in the tests) and DRM/KMS + GBM fullscreen
+  libx11-dev libgbm-dev libdrm-dev xvfb
   # daemon plumbing
   libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev
   # DICOM; zlib for MetaImage/NRRD/NIfTI compressed volumes

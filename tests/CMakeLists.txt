@@ -112,6 +112,15 @@ gtest_discover_tests(carmd_hil_daemon_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABE
 
 # The ITK peer's tests, where registration/itk.cmake built it.
 include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake)
-if(NOT "display" IN_LIST CARMD_SKIP_AREAS)
-  include(${CMAKE_CURRENT_LIST_DIR}/display.cmake OPTIONAL)
-endif()
+# The display sinks (render/display_sink.hpp). Label unit: X11 windows under an Xvfb the
+# tests start themselves (they skip saying why without xvfb), and the error paths.
+add_executable(carmd_display_tests test_display.cpp)
+target_link_libraries(carmd_display_tests PRIVATE carmd_render GTest::gtest_main ${OpenCV_LIBS} PkgConfig::CARMD_X11)
+gtest_discover_tests(carmd_display_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 120)
+
+# The KMS sink on a real DRM device: the HIL VM's virtio-gpu (tests/vm, label hil-guest);
+# outside the VM each test skips saying why.
+add_executable(carmd_display_hil_tests test_display.cpp)
+target_compile_definitions(carmd_display_hil_tests PRIVATE CARMD_DISPLAY_HIL_TESTS)
+target_link_libraries(carmd_display_hil_tests PRIVATE carmd_render GTest::gtest_main ${OpenCV_LIBS} PkgConfig::CARMD_DRM)
+gtest_discover_tests(carmd_display_hil_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)

@@ -2,6 +2,7 @@
 // file, line and key, with nothing half-written.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -354,5 +355,39 @@ TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
   const nlohmann::json s = readJson(dir / "replay" / "summary.json");
   EXPECT_EQ(s["source"], "replay");
   EXPECT_EQ(s["dropped"].get<int>(), 0);
+  fs::remove_all(dir);
+}
+
+// The bench display: a run shows its frames in an X11 window (under an Xvfb this
+// test starts); without an X server the run refuses to start, naming why.
+TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
+  unsetenv("DISPLAY");
+  const auto refused = runCarmd("run --sim --pacing step --frames 2 --set 'output.display.kind=\"window\"'");
+  EXPECT_EQ(refused.exit_code, 1) << refused.output;
+  EXPECT_NE(refused.output.find("DISPLAY"), std::string::npos) << refused.output;
+
+  if (system("command -v Xvfb >/dev/null 2>&1") != 0) GTEST_SKIP() << "Xvfb is not installed";
+  const pid_t xvfb = fork();
+  if (xvfb == 0) {
+    execlp("Xvfb", "Xvfb", ":93", "-screen", "0", "800x600x24", "-nolisten", "tcp", static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  std::this_thread::sleep_for(std::chrono::seconds(2));
+  setenv("DISPLAY", ":93", 1);
+  const fs::path dir = freshDir("cli-window");
+  const auto shown = runCarmd("run --sim --pacing step --frames 10 --set 'overlay.renderer=\"cpu\"' "
+                              "--set 'output.display.kind=\"window\"' --record " + dir.string());
+  unsetenv("DISPLAY");
+  kill(xvfb, SIGTERM);
+  waitpid(xvfb, nullptr, 0);
+  ASSERT_EQ(shown.exit_code, 0) << shown.output;
+  const nlohmann::json s = readJson(dir / "summary.json");
+  EXPECT_EQ(s["display"]["accepted"].get<int>(), 10) << s["display"];
+  EXPECT_GE(s["display"]["presented"].get<int>(), 1) << s["display"];
+  // Every frame was presented or superseded, but for the newest one, which may still
+  // have been waiting for its present when the run ended.
+  const int settled = s["display"]["presented"].get<int>() + s["display"]["superseded"].get<int>();
+  EXPECT_GE(settled, 9) << s["display"];
+  EXPECT_LE(settled, 10) << s["display"];
   fs::remove_all(dir);
 }

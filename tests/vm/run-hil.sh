@@ -2,7 +2,9 @@
 # The hardware-in-the-loop rig's host side: boots Debian's own kernel in qemu
 # (TCG; KVM where /dev/kvm is usable) with the host's root read-only over 9p and
 # the guest modules loaded (vivid, v4l2loopback, uhid, usbhid, ...), runs the
-# guest command there, and exits with the guest's exit code.
+# guest command there, and exits with the guest's exit code. A virtio-gpu (2D, no
+# display window: -nographic) gives the guest a DRM/KMS device, /dev/dri/card0, with one
+# connector (Virtual-1) for the KMS display sink's guest tests (tests/display.cmake).
 # Exits 77 with one line saying why when qemu, busybox-static, the kernel
 # packages or their download cannot be had: never a silent pass.
 #
@@ -111,6 +113,7 @@ timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -m "$memory_mb" -smp 
   -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra" \
   -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
   -device qemu-xhci,id=xhci -device usb-kbd,bus=xhci.0 -device usb-tablet,bus=xhci.0 \
+  -device virtio-gpu-pci \
   < /dev/null 2>&1 | tee "$log"
 qemu_rc=${PIPESTATUS[0]}
 set -e

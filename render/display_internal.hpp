@@ -1,0 +1,109 @@
+#pragma once
+// Shared by the display sinks (display_sink.cpp, display_x11.cpp, display_kms.cpp),
+// never included elsewhere: the present thread and its mailbox, the EGL window
+// surface + context, and the GL pass that draws a BGR frame letterboxed.
+#include <EGL/egl.h>
+#include <EGL/eglext.h>
+
+#include <chrono>
+#include <condition_variable>
+#include <functional>
+#include <mutex>
+#include <opencv2/core.hpp>
+#include <string>
+#include <thread>
+
+#include "render/display_sink.hpp"
+
+namespace carmd::display_detail {
+
+
+// An initialized EGLDisplay with one OpenGL 3.3 core context and one window surface;
+// every handle is released in the destructor (surface, context, then eglTerminate).
+// The native display the EGLDisplay was made from must outlive this object.
+class EglWindow {
+ public:
+  // Takes ownership of `display` (from eglGetPlatformDisplayEXT); `what` prefixes errors.
+  EglWindow(EGLDisplay display, std::string what);
+  ~EglWindow();
+  EglWindow(const EglWindow&) = delete;
+  EglWindow& operator=(const EglWindow&) = delete;
+
+  // The first RGB888 OpenGL window config that `accept` takes (all of them if empty).
+  EGLConfig chooseConfig(const std::function<bool(EGLDisplay, EGLConfig)>& accept = {});
+  // Context and surface for `native_window` (Window* on X11, gbm_surface* on GBM).
+  void create(EGLConfig config, void* native_window);
+  void makeCurrent();  // throws DisplayError
+  void release();      // no context current on this thread
+  bool swap();
+  void surfaceSize(int& w, int& h) const;
+  EGLDisplay display() const { return display_; }
+  const std::string& what() const { return what_; }
+
+ private:
+  EGLDisplay display_ = EGL_NO_DISPLAY;
+  EGLContext context_ = EGL_NO_CONTEXT;
+  EGLSurface surface_ = EGL_NO_SURFACE;
+  std::string what_;
+};
+
+// The GL objects that draw one BGR8 frame centred with its aspect kept, black around it.
+// Lives in one context (made current where it is used); freed with that context.
+class FrameDrawer {
+ public:
+  void init();  // compiles the program; throws DisplayError with the driver's log
+  void draw(const cv::Mat& bgr, int surface_w, int surface_h);
+  std::string renderer() const;
+
+ private:
+  unsigned program_ = 0, vao_ = 0, texture_ = 0;
+  int tex_w_ = 0, tex_h_ = 0;
+};
+
+// The newest-frame-wins mailbox and the present thread, shared by both sinks.
+// A subclass finishes its setup in its constructor, then calls start(); its destructor
+// calls stop() before any of its handles go.
+class ThreadedSink : public DisplaySink {
+ public:
+  bool show(const cv::Mat& bgr) override;
+  DisplayCounters counters() const override;
+  DisplayState state() const override;
+  std::string stateReason() const override;
+  std::string description() const override;
+
+ protected:
+  explicit ThreadedSink(double max_fps);
+  void start();
+  void stop();
+
+  // All on the present thread.
+  virtual void threadBegin() = 0;                 // make the context current
+  virtual void threadEnd() = 0;                   // release it
+  virtual void present(const cv::Mat& bgr) = 0;   // draw + swap/flip; fail() on failure
+  virtual void poll() = 0;                        // window events; at least every 50 ms
+  // Any thread: stop accepting frames, with the reason (the first failure sticks).
+  void fail(DisplayState s, const std::string& why);
+  bool running() const;
+  void setSurfaceSize(int w, int h);
+  void requestRedraw();  // present the last frame again (exposed window)
+  void countModeset();
+
+  std::string description_;  // set by the subclass before start()
+
+ private:
+  void run();
+
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  cv::Mat pending_;  // guarded; swapped with current_ by the present thread
+  bool has_pending_ = false, redraw_ = false, stopping_ = false;
+  std::uint64_t pending_seq_ = 0;
+  DisplayCounters counters_;
+  DisplayState state_ = DisplayState::Running;
+  std::string reason_;
+  std::chrono::duration<double> min_interval_{0};
+  cv::Mat current_;  // the present thread's own
+  std::thread thread_;
+};
+
+}  // namespace carmd::display_detail
