@@ -186,6 +186,7 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
   wide.weak_inlier_fraction = 0.0;
+  wide.fine_loss_scale_px = refine.loss_scale_px;  // the wide kernel on every level while far from the answer
   double best_score = std::numeric_limits<double>::infinity();
   Eigen::Matrix4d best_pose = Eigen::Matrix4d::Identity();
   for (const Scored* s : picked) {

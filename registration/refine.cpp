@@ -268,7 +268,8 @@ LevelResult solveLevel(const std::vector<LevelTerm>& terms, const Eigen::Vector3
   for (const LevelTerm& term : terms) {
     for (const Eigen::Vector3d& p : *term.points)
       problem.AddResidualBlock(DistanceResidual::Create(p, centre, term.view->P, *term.map),
-                               new ceres::CauchyLoss(params.loss_scale_px * scale), angle_axis, translation);
+                               new ceres::CauchyLoss((scale < 1.0 ? params.loss_scale_px : params.fine_loss_scale_px) * scale),
+                               angle_axis, translation);
     n += term.points->size();
   }
   if (depth_axis) {

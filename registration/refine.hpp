@@ -29,7 +29,11 @@ struct RefineParams {
   bool translation_only = false;            // solve the shift alone at every level (a search's inner step)
   int finest_level = 0;                     // stop after this pyramid level (0 = full resolution)
   double coarse_function_tolerance = 1e-4;  // relative cost change that ends a coarse level (fine: 1e-6)
-  double loss_scale_px = 3.0;        // Cauchy scale, full-res px (scaled per level)
+  double loss_scale_px = 3.0;        // Cauchy scale, full-res px (scaled per level), coarse levels
+  // The full-resolution level's: tighter, so vessels the frame lacks (unfilled,
+  // washed in) stop pulling once the pose is close; the coarse levels keep the
+  // wider kernel for the capture range.
+  double fine_loss_scale_px = 1.5;
   // Depth prior, used only when the views' beams are within parallel_views_deg of
   // each other (always for a single view). A single view sees a shift along the
   // central ray only as a ~0.13 % per mm change of magnification, so without a prior
