@@ -856,7 +856,9 @@ TEST(SerialAngulationLink, PtyCarriesFramesAndCountsNoise) {
     EXPECT_GE(samples[i].t_ns, before);
     EXPECT_LE(samples[i].t_ns, after);
     if (i > 0) {
-      EXPECT_GT(samples[i].t_ns, samples[i - 1].t_ns);
+      // Never decreasing: frames read together can map to the same time when the
+      // clock offset moves down between them (CarmClockMapper).
+      EXPECT_GE(samples[i].t_ns, samples[i - 1].t_ns);
     }
   }
   const LinkStatus status = source.status();

@@ -294,7 +294,16 @@ TEST(BenchRegister, QuickRunReportsEveryField) {
   for (const char* key : {"benchmark", "reference", "quick", "seed", "simulated", "real_phantom", "targets", "peer",
                           "peer_note", "total_ms"})
     EXPECT_TRUE(r.contains(key)) << key;
-  EXPECT_TRUE(r["peer"].is_null());
+#ifdef CARMD_HAVE_ITK
+  // The ITK peer ran on the clean and noise cases: its time and mTRE ratios are there.
+  ASSERT_TRUE(r["peer"].is_object()) << r["peer"];
+  for (const char* condition : {"clean", "noise"}) {
+    EXPECT_GT(r["peer"][condition]["time_ratio_itk_over_carmd"].get<double>(), 1.0) << condition;
+    EXPECT_GT(r["peer"][condition]["median_mtre_ratio_itk_over_carmd"].get<double>(), 0.0) << condition;
+  }
+#else
+  EXPECT_TRUE(r["peer"].is_null());  // built without ITK: the note says how to get it
+#endif
   const nlohmann::json& s = r["simulated"];
   ASSERT_EQ(s["conditions"].size(), sim::kFrameConditions.size());
   for (size_t i = 0; i < sim::kFrameConditions.size(); ++i) {

@@ -33,8 +33,24 @@ mount -t tmpfs tmpfs /newroot/dev/shm
 mount -t devpts devpts /newroot/dev/pts
 mount -t proc proc /newroot/proc
 mount -t sysfs sysfs /newroot/sys
-for dir in /tmp /run /var/tmp; do
-  [ -d "/newroot$dir" ] && mount -t tmpfs tmpfs "/newroot$dir"
+# Writable scratch dirs. What the host keeps in /tmp and /var/tmp stays visible (a
+# build dir or a clone under /tmp, say): each entry is bound, read-only as the rest
+# of the root, into the fresh tmpfs; links are recreated.
+mount -t tmpfs tmpfs "/newroot/run"
+for dir in /tmp /var/tmp; do
+  [ -d "/newroot$dir" ] || continue
+  mkdir -p "/hostside$dir"
+  mount -o bind "/newroot$dir" "/hostside$dir"
+  mount -t tmpfs tmpfs "/newroot$dir"
+  for entry in "/hostside$dir"/* "/hostside$dir"/.[!.]*; do
+    [ -e "$entry" ] || [ -L "$entry" ] || continue
+    name="${entry##*/}"
+    if [ -L "$entry" ]; then
+      ln -s "$(readlink "$entry")" "/newroot$dir/$name"
+    elif [ -d "$entry" ]; then
+      mkdir "/newroot$dir/$name" && mount -o bind "$entry" "/newroot$dir/$name"
+    fi
+  done
 done
 # ctest writes its logs under <build>/Testing: a tmpfs there keeps the host's
 # build dir untouched and lets ctest run over the read-only root.

@@ -107,7 +107,9 @@ log="$cache/last-run.log"
 hil_log "booting qemu (${accel[*]}), console log: $log"
 t_boot=$(hil_now)
 set +e
-timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -m "$memory_mb" -smp 2 \
+# -cpu max: every instruction TCG can emulate (AVX2 and friends), so host binaries
+# and libraries built for or dispatching to them run in the guest.
+timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -cpu max -m "$memory_mb" -smp 2 \
   -nographic -no-reboot -nic none -monitor none -serial stdio "${serial_args[@]}" \
   -kernel "$kernel" -initrd "$initramfs" \
   -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra" \
