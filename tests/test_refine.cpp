@@ -139,6 +139,36 @@ TEST(RefineSingleView, RecoversAShiftThatPushesPointsOutOfTheField) {
   EXPECT_LT(meanReprojectionPx(w, rec.pose), 0.5) << "before: " << meanReprojectionPx(w, initial) << " px";
 }
 
+// The cost itself: the mean distance-map value of the projected model is lowest at
+// the true pose and grows along any line away from it (random directions in
+// rotation and in-plane shift), on the clean and the noisy frame's maps.
+TEST(RegistrationCost, IsLowestAtTheTruthAndGrowsAwayFromIt) {
+  const World& w = world();
+  std::mt19937 rng(99);
+  for (const FeatureMaps* maps : {&w.clean_maps, &w.noisy_maps}) {
+    const RegistrationView rv{w.view, *maps};
+    const double at_truth = evaluateFit(w.model, rv, Eigen::Matrix4d::Identity()).mean_px;
+    EXPECT_LT(at_truth, 1.0);
+    for (int trial = 0; trial < 20; ++trial) {
+      const Eigen::Matrix4d direction = perturbation(rng, w, 3.0, 4.0);
+      // Scale the same perturbation: 1/3, 2/3 and the whole of it.
+      const Eigen::AngleAxisd aa(Eigen::Matrix3d(direction.topLeftCorner<3, 3>()));
+      double previous = at_truth;
+      for (double f : {1.0 / 3.0, 2.0 / 3.0, 1.0}) {
+        Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+        const Eigen::Matrix3d R = Eigen::AngleAxisd(f * aa.angle(), aa.axis()).toRotationMatrix();
+        const Eigen::Vector3d c = centroid(w.model);
+        const Eigen::Vector3d shift = direction.topRightCorner<3, 1>() - (c - direction.topLeftCorner<3, 3>() * c);
+        T.topLeftCorner<3, 3>() = R;
+        T.topRightCorner<3, 1>() = c - R * c + f * shift;
+        const double cost = evaluateFit(w.model, rv, T).mean_px;
+        EXPECT_GT(cost, previous) << "trial " << trial << " at " << f;
+        previous = cost;
+      }
+    }
+  }
+}
+
 TEST(RefineSingleView, FlatFrameFailsAndKeepsThePose) {
   const World& w = world();
   GreyImage flat(512, 512, 8);
