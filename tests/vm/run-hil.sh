@@ -107,9 +107,10 @@ log="$cache/last-run.log"
 hil_log "booting qemu (${accel[*]}), console log: $log"
 t_boot=$(hil_now)
 set +e
-# -cpu max: every instruction TCG can emulate (AVX2 and friends), so host binaries
-# and libraries built for or dispatching to them run in the guest.
-timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -cpu max -m "$memory_mb" -smp 2 \
+# Nehalem (x86-64-v2: SSE4.2, POPCNT): the default qemu64 lacks them and some host
+# libraries use them (a carmd linked with ITK died of SIGILL); with AVX2 (-cpu max,
+# Haswell) llvmpipe, the KMS test's GL, crashes under TCG. CARMD_HIL_CPU overrides.
+timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -cpu "${CARMD_HIL_CPU:-Nehalem}" -m "$memory_mb" -smp 2 \
   -nographic -no-reboot -nic none -monitor none -serial stdio "${serial_args[@]}" \
   -kernel "$kernel" -initrd "$initramfs" \
   -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra" \
