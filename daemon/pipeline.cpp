@@ -59,9 +59,7 @@ sim::AngulationTrajectory trajectory(const Config& c) {
 }
 
 Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) {
-  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
-  for (const Eigen::Vector3d& p : model.points) centroid += p;
-  if (!model.points.empty()) centroid /= static_cast<double>(model.points.size());
+  const Eigen::Vector3d centroid = model.centroid();
   // A fixed oblique axis: the error is reproducible and not about any view's beam.
   const Eigen::Matrix3d R =
       Eigen::AngleAxisd(c.registration.sim_error_deg * std::numbers::pi / 180.0, Eigen::Vector3d(1, 2, 3).normalized())
@@ -268,8 +266,7 @@ PipelineWorld worldOf(const VesselModel& model, const Eigen::Matrix4d& pose) {
     world.soi = model.spots_of_interest.front();
     world.soi_radius_mm = model.spot_radii_mm.empty() ? 0.0 : model.spot_radii_mm.front();
   } else {
-    for (const Eigen::Vector3d& p : model.points) world.soi += p;
-    world.soi /= static_cast<double>(std::max<size_t>(1, model.points.size()));
+    world.soi = model.centroid();
   }
   return world;
 }

@@ -13,12 +13,6 @@
 namespace carmd {
 namespace {
 
-Eigen::Vector3d centroidOf(const std::vector<Eigen::Vector3d>& pts) {
-  Eigen::Vector3d c = Eigen::Vector3d::Zero();
-  for (const Eigen::Vector3d& p : pts) c += p;
-  return c / static_cast<double>(pts.size());
-}
-
 std::vector<Eigen::Vector3d> strided(const VesselModel& model, int max_points) {
   const size_t n = model.points.size(), m = static_cast<size_t>(std::max(1, max_points));
   const size_t stride = std::max<size_t>(1, (n + m - 1) / m);
@@ -130,7 +124,7 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     }
 
   const std::vector<Eigen::Vector3d> pts = strided(model, search.max_points);
-  const Eigen::Vector3d model_centroid = centroidOf(model.points);
+  const Eigen::Vector3d model_centroid = model.centroid();
   out.centroid_lps = triangulateVesselCentroid(views);
   const size_t coarsest = views[0].maps.distance.size() - 1;
 

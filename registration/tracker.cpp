@@ -19,12 +19,6 @@ std::pair<double, double> poseDistance(const Eigen::Matrix4d& a, const Eigen::Ma
   return {deg, (pa - pb).norm()};
 }
 
-Eigen::Vector3d centroidOf(const VesselModel& m) {
-  Eigen::Vector3d c = Eigen::Vector3d::Zero();
-  for (const Eigen::Vector3d& p : m.points) c += p;
-  return m.points.empty() ? c : c / static_cast<double>(m.points.size());
-}
-
 }  // namespace
 
 RegistrationTracker::RegistrationTracker(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
@@ -127,7 +121,7 @@ RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Mat
   rec.t_frame_ns = job.t_capture_ns;
   refine_ms = msBetween(t0, monotonicNowNs());
   if (rec.status == RegistrationStatus::Ok || rec.status == RegistrationStatus::Weak) {
-    const auto [deg, mm] = poseDistance(machine_pose_, rec.pose, centroidOf(model_));
+    const auto [deg, mm] = poseDistance(machine_pose_, rec.pose, model_.centroid());
     if (deg > params_.max_from_machine_deg || mm > params_.max_from_machine_mm) {
       std::ostringstream os;
       os << "drifted from the machine pose by " << deg << " deg, " << mm << " mm";
