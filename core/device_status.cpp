@@ -1,0 +1,73 @@
+#include "core/device_status.hpp"
+
+#include <algorithm>
+
+namespace carmd {
+
+std::string_view toString(DeviceState state) {
+  switch (state) {
+    case DeviceState::Opening: return "opening";
+    case DeviceState::Running: return "running";
+    case DeviceState::NoSignal: return "no-signal";
+    case DeviceState::Lost: return "lost";
+    case DeviceState::Reopening: return "reopening";
+    case DeviceState::Closed: return "closed";
+    case DeviceState::Stopped: return "stopped";
+  }
+  return "?";
+}
+
+DeviceStatusCell::DeviceStatusCell(std::string device) {
+  status_.device = std::move(device);
+  status_.t_changed_ns = monotonicNowNs();
+}
+
+void DeviceStatusCell::set(DeviceState state, std::string reason) {
+  std::lock_guard lock(mutex_);
+  status_.reason = std::move(reason);
+  if (state == status_.state) return;
+  if (state == DeviceState::Lost) ++status_.losses;
+  if (state == DeviceState::Running &&
+      (status_.state == DeviceState::Lost || status_.state == DeviceState::Reopening))
+    ++status_.reopens;
+  status_.state = state;
+  ++status_.transitions;
+  status_.t_changed_ns = monotonicNowNs();
+}
+
+void DeviceStatusCell::error(std::string reason) {
+  std::lock_guard lock(mutex_);
+  ++status_.errors;
+  status_.reason = std::move(reason);
+}
+
+void DeviceStatusCell::setDevice(std::string device) {
+  std::lock_guard lock(mutex_);
+  status_.device = std::move(device);
+}
+
+DeviceStatus DeviceStatusCell::snapshot() const {
+  std::lock_guard lock(mutex_);
+  return status_;
+}
+
+DeviceState DeviceStatusCell::state() const {
+  std::lock_guard lock(mutex_);
+  return status_.state;
+}
+
+Backoff::Backoff(BackoffOptions options) : options_(options), current_(options.initial) {}
+
+std::chrono::milliseconds Backoff::next() {
+  const auto delay = current_;
+  current_ = std::min(current_ * 2, options_.max);
+  return delay;
+}
+
+TimeNs Backoff::dueFrom(TimeNs now_ns) {
+  return now_ns + std::chrono::duration_cast<std::chrono::nanoseconds>(next()).count();
+}
+
+void Backoff::reset() { current_ = options_.initial; }
+
+}  // namespace carmd
