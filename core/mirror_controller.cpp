@@ -108,7 +108,6 @@ MirrorFrame MirrorController::frame(const CarmView& view, const Eigen::Vector3d&
     pose.axes = tilt * pose.axes;
   }
   out.pose = pose;
-  out.M = pose.reflection();
   out.valid = facesSource(c, pose.normal(), view.source);
   out.aligned = n_aligned.has_value() && !tilted && out.valid;
   return out;

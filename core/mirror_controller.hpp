@@ -58,12 +58,17 @@ struct MirrorState {
   bool roi_enabled = true;
 };
 
-// What the renderer and the recording need for one frame.
+// What the renderer and the recording need for one frame. The reflection is
+// derived from the pose, never stored beside it, so that a mirror moved into
+// another frame (patient <-> model) cannot carry the other frame's Eq 4 matrix.
 struct MirrorFrame {
   MirrorPose pose;
-  Eigen::Matrix4d M = Eigen::Matrix4d::Identity();  // Eq 4 for pose
   bool aligned = false;  // §2.2 holds: the mirrored SOI projects onto the mirror centre
   bool valid = false;    // the face is towards the source
+
+  Eigen::Matrix4d M() const { return pose.reflection(); }  // Eq 4 for pose
+  // The same mirror in another frame: `rigid` maps this frame's points into it.
+  MirrorFrame movedBy(const Eigen::Matrix4d& rigid) const { return {rigidlyMoved(pose, rigid), aligned, valid}; }
 };
 
 class MirrorController {

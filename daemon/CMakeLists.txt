@@ -6,8 +6,11 @@ set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS default_config.to
 add_library(carmd_daemon
   config.cpp
   compositor.cpp
+  frame_record.cpp
   recorder.cpp
   pipeline.cpp
+  pipeline_builder.cpp
+  run_modes.cpp
   commands.cpp
   register.cpp
   bench_register.cpp

@@ -1,13 +1,8 @@
 #include "daemon/compositor.hpp"
 
 #include <Eigen/LU>
-#include <nlohmann/json.hpp>
-
-#include "daemon/json_eigen.hpp"
 
 namespace carmd {
-
-using nlohmann::json;
 
 MirrorState mirrorStateFrom(const Config& c) {
   MirrorState s;
@@ -106,71 +101,54 @@ TrackedRegistration Compositor::registrationFor(const Frame& frame, const Geomet
   return tracker_->latest();
 }
 
-OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                                const std::vector<MirrorInput>& inputs, TimeNs t_now_ns) {
-  for (const auto& input : inputs) mirror_.apply(input);
-  const Geometry geometry = judgeGeometry(frame, angulation, t_now_ns);
-  const MirrorState& ms = mirror_.state();
-
-  const TrackedRegistration tracked = registrationFor(frame, geometry);
-  const RegistrationRecord& registration = tracked.shown;
-  const Eigen::Matrix4d& pose = registration.pose;
-  const Eigen::Matrix4d patient_to_model = pose.inverse();
-  const Eigen::Vector3d soi_patient = transformPoint(pose, soi_);
-  const bool attempt_failed = tracked.last_attempt.status == RegistrationStatus::Failed;
-
-  std::optional<MirrorFrame> mirror;
-  if (geometry.view) mirror = mirror_.frame(*geometry.view, soi_patient);
-
-  OutputFrame out;
-  out.seq = frame.sequence;
-  out.t_capture_ns = frame.t_capture_ns;
-  out.state = geometry.state;
-  greyToBgr(frame.image, config_.overlay.window, config_.overlay.level, out.bgr);
-
-  // The 3D layer of this frame's scene: the newest one in real time (never
-  // waiting), exactly this scene's in step mode. A layer of another view is not used.
-  json layer_record = {{"renderer", "cpu"}};
-  bool layer_drawn = false;
-  std::optional<MirrorFrame> shown_mirror = mirror;  // the mirror the picture shows
-  if (renderer_ && geometry.view && mirror && geometry.state != OverlayState::Hidden) {
-    // The layer is drawn in the model's frame (the volume stays where it was
-    // scanned); the registered pose moves the camera and the mirror instead.
-    MirrorFrame mirror_in_model = *mirror;
-    mirror_in_model.pose = rigidlyMoved(mirror->pose, patient_to_model);
-    mirror_in_model.M = mirror_in_model.pose.reflection();
-    const Scene scene = sceneFrom(config_, viewInModelFrame(*geometry.view, pose), ms, mirror_in_model, soi_);
-    const std::uint64_t version = renderer_->request(scene);
-    const auto layer = wait_for_layer_ ? renderer_->waitFor(version, std::chrono::seconds(30)) : renderer_->latest();
-    // Step mode shows exactly this frame's scene or none (a failed or late render
-    // must not make a deterministic run depend on timing).
-    const bool usable = layer && layer->scene.view.P == scene.view.P && layer->layer->width == out.bgr.cols &&
-                        layer->layer->height == out.bgr.rows && (!wait_for_layer_ || layer->version == version);
-    if (usable) {
-      compositeLayer(out.bgr, layer->layer->rgba.data(), geometry.state != OverlayState::Live);
-      layer_drawn = true;
-      // In real time the newest layer may show the mirror a frame or two back:
-      // draw its outline where the layer has it, and record that pose.
-      if (layer->scene.mirror.enabled) {
-        shown_mirror->pose = rigidlyMoved(layer->scene.mirror.pose, pose);
-        shown_mirror->M = layer->scene.mirror.pose.reflection();
-      } else {
-        shown_mirror.reset();
-      }
-      layer_record = {{"renderer", "gl"},
-                      {"version", layer->version},
-                      {"current", layer->version == version},
-                      {"render_ms", layer->render_ms},
-                      {"mirror_center_mm", toJson(shown_mirror->pose.center)}};
-    } else {
-      const std::string error = renderer_->lastError();
-      layer_record = {{"renderer", "cpu"},
-                      {"reason", error.empty() ? "3D layer for this view not rendered yet" : "3D layer failed: " + error}};
-    }
+// The 3D layer of this frame's scene: the newest one in real time (never
+// waiting), exactly this scene's in step mode. A layer of another view is not used.
+Compositor::LayerOutcome Compositor::drawLayer(cv::Mat& bgr, const Geometry& geometry, const Eigen::Matrix4d& pose,
+                                               const std::optional<MirrorFrame>& mirror) {
+  LayerOutcome outcome;
+  outcome.shown_mirror = mirror;
+  if (!renderer_ || !geometry.view || !mirror || geometry.state == OverlayState::Hidden) return outcome;
+  // The layer is drawn in the model's frame (the volume stays where it was
+  // scanned); the registered pose moves the camera and the mirror instead.
+  const Scene scene =
+      sceneFrom(config_, viewInModelFrame(*geometry.view, pose), mirror_.state(), mirror->movedBy(pose.inverse()), soi_);
+  const std::uint64_t version = renderer_->request(scene);
+  const auto layer = wait_for_layer_ ? renderer_->waitFor(version, std::chrono::seconds(30)) : renderer_->latest();
+  // Step mode shows exactly this frame's scene or none (a failed or late render
+  // must not make a deterministic run depend on timing).
+  const bool usable = layer && layer->scene.view.P == scene.view.P && layer->layer->width == bgr.cols &&
+                      layer->layer->height == bgr.rows && (!wait_for_layer_ || layer->version == version);
+  if (!usable) {
+    const std::string error = renderer_->lastError();
+    outcome.record.reason = error.empty() ? "3D layer for this view not rendered yet" : "3D layer failed: " + error;
+    return outcome;
   }
+  compositeLayer(bgr, layer->layer->rgba.data(), geometry.state != OverlayState::Live);
+  outcome.drawn = true;
+  // In real time the newest layer may show the mirror a frame or two back: the
+  // annotations follow the mirror the layer has, moved back to the patient frame.
+  if (layer->scene.mirror.enabled) {
+    MirrorFrame in_model = *mirror;
+    in_model.pose = layer->scene.mirror.pose;
+    outcome.shown_mirror = in_model.movedBy(pose);
+  } else {
+    outcome.shown_mirror.reset();
+  }
+  outcome.record.gl = true;
+  outcome.record.version = layer->version;
+  outcome.record.current = layer->version == version;
+  outcome.record.render_ms = layer->render_ms;
+  if (outcome.shown_mirror) outcome.record.mirror_center_mm = outcome.shown_mirror->pose.center;
+  return outcome;
+}
 
+// The CPU centerlines where no layer was drawn, and on top of everything the
+// mirror outline, corner arrows, pointers and the banner.
+OverlayAnnotations Compositor::drawAnnotations(cv::Mat& bgr, const FrameRecord& record,
+                                               const LayerOutcome& layer) const {
+  const MirrorState& ms = mirror_.state();
   OverlayStyle style;
-  style.cpu_layer = !layer_drawn;
+  style.cpu_layer = !layer.drawn;
   style.encoding = ms.encoding;
   style.roi_enabled = ms.roi_enabled;
   style.roi_radius_mm = config_.overlay.roi_radius_mm;
@@ -179,99 +157,66 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   style.mirror_enabled = config_.overlay.mirror;
   style.mirror_circle = config_.mirror.circle;
   OverlayInput overlay;
-  overlay.view = geometry.view ? &*geometry.view : nullptr;
+  overlay.view = record.view ? &*record.view : nullptr;
   overlay.model = &model_;
-  overlay.model_to_patient = registration.pose;
-  overlay.soi = soi_patient;
+  overlay.model_to_patient = record.registration.shown.pose;
+  overlay.soi = record.soi_mm;
   overlay.soi_radius_mm = soi_radius_mm_;
-  overlay.mirror = shown_mirror ? &*shown_mirror : nullptr;
-  overlay.state = geometry.state;
-  overlay.status_text = geometry.reason.empty() ? std::string(toString(ms.encoding)) : geometry.reason;
+  overlay.mirror = layer.shown_mirror ? &*layer.shown_mirror : nullptr;
+  overlay.state = record.state;
+  overlay.status_text = record.reason.empty() ? std::string(toString(ms.encoding)) : record.reason;
   // A failed registration is never shown as a good one: the banner says the pose
   // drawn is the last accepted (or the machine) pose.
-  if (attempt_failed)
-    overlay.status_text += std::string(" | REG FAILED: ") + tracked.last_attempt.reason + " (showing " +
-                           (registration.status == RegistrationStatus::Machine ? "machine pose" : "last good pose") +
+  if (registrationAttemptFailed(record))
+    overlay.status_text += std::string(" | REG FAILED: ") + record.registration.last_attempt.reason + " (showing " +
+                           (record.registration.shown.status == RegistrationStatus::Machine ? "machine pose"
+                                                                                            : "last good pose") +
                            ")";
-  drawOverlay(out.bgr, overlay, style);
+  return drawOverlay(bgr, overlay, style);
+}
 
-  json r;
-  r["seq"] = frame.sequence;
-  r["t_capture_ns"] = frame.t_capture_ns;
-  if (angulation) {
-    const Angulation& a = angulation->value;
-    r["angulation"] = {{"primary_deg", a.primary_deg},
-                       {"secondary_deg", a.secondary_deg},
-                       {"sid_mm", a.sid_mm},
-                       {"sod_mm", a.sod_mm},
-                       {"table_mm", toJson(a.table_mm)},
-                       {"moving", a.moving},
-                       {"t_ns", angulation->t_ns}};
-  } else {
-    r["angulation"] = nullptr;
-  }
-  const Detector& d = config_.detector;
-  r["detector"] = {{"width", d.width},
-                   {"height", d.height},
-                   {"pixel_spacing_mm", {d.spacing_col_mm, d.spacing_row_mm}},
-                   {"principal_point", {d.cx, d.cy}},
-                   {"bits", frame.image.bits}};
-  if (geometry.view) {
-    r["P"] = rowMajor(geometry.view->P);
-    r["source_mm"] = toJson(geometry.view->source);
-  } else {
-    r["P"] = nullptr;
-    r["source_mm"] = nullptr;
-  }
-  if (mirror) {
-    r["mirror"] = {{"center_mm", toJson(mirror->pose.center)},
-                   {"normal", toJson(mirror->pose.normal())},
-                   {"half_size_mm", {mirror->pose.half_size_mm.x(), mirror->pose.half_size_mm.y()}},
-                   {"aligned", mirror->aligned},
-                   {"faces_source", mirror->valid},
-                   {"M", rowMajor(mirror->M)},
-                   {"orbit", {{"azimuth_deg", ms.azimuth_deg},
-                              {"elevation_deg", ms.elevation_deg},
-                              {"distance_mm", ms.distance_mm}}}};
-  } else {
-    r["mirror"] = nullptr;
-  }
-  r["soi_mm"] = toJson(soi_patient);
-  r["soi_model_mm"] = toJson(soi_);
-  r["layer"] = layer_record;
-  r["settings"] = {{"encoding", toString(ms.encoding)},
-                   {"compositing", config_.overlay.occlusive ? "occlusive" : "front-to-back"},
-                   {"occlusion_w", config_.overlay.occlusion_w},
-                   {"roi_radius_mm", config_.overlay.roi_radius_mm},
-                   {"roi_enabled", ms.roi_enabled},
-                   {"mirror_shape", config_.mirror.circle ? "circle" : "rectangle"},
-                   {"mirror_half_size_mm", ms.half_size_mm},
-                   {"mirror_rim_mm", config_.mirror.rim_mm}};
-  r["roi_radius_mm"] = config_.overlay.roi_radius_mm;
-  r["roi_enabled"] = ms.roi_enabled;
-  r["encoding"] = toString(ms.encoding);
-  r["overlay_state"] = toString(geometry.state);
-  r["overlay_reason"] = geometry.reason;
-  // status: of the pose drawn, "failed" when the newest attempt failed (the pose
-  // is then the last accepted one); t_frame_ns: the frame that pose was computed on.
-  const RegistrationRecord& attempt = tracked.last_attempt;
-  r["registration"] = {
-      {"status", attempt_failed ? "failed" : toString(registration.status)},
-      {"pose", rowMajor(pose)},
-      {"pose_status", toString(registration.status)},
-      {"residual_px", registration.residual_px ? json(*registration.residual_px) : json(nullptr)},
-      {"t_frame_ns", registration.t_frame_ns},
-      {"age_ms", registration.t_frame_ns > 0 ? json(static_cast<double>(frame.t_capture_ns - registration.t_frame_ns) /
-                                                    kNsPerMs)
-                                              : json(nullptr)},
-      {"reason", attempt_failed ? attempt.reason : registration.reason},
-      {"attempt", {{"status", toString(attempt.status)},
-                   {"t_frame_ns", attempt.t_frame_ns},
-                   {"ms", tracked.refine_ms},
-                   {"reason", attempt.reason}}},
-      {"tracking", tracker_ != nullptr}};
-  r["inputs_applied"] = inputs.size();
-  out.record = std::move(r);  // t_output_ns is added when the frame leaves the pipeline
+DrawSettings Compositor::drawSettings() const {
+  const MirrorState& ms = mirror_.state();
+  DrawSettings s;
+  s.encoding = ms.encoding;
+  s.occlusive = config_.overlay.occlusive;
+  s.occlusion_w = config_.overlay.occlusion_w;
+  s.roi_enabled = ms.roi_enabled;
+  s.roi_radius_mm = config_.overlay.roi_radius_mm;
+  s.mirror_circle = config_.mirror.circle;
+  s.mirror_half_size_mm = ms.half_size_mm;
+  s.mirror_rim_mm = config_.mirror.rim_mm;
+  return s;
+}
+
+OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                                const std::vector<MirrorInput>& inputs, TimeNs t_now_ns) {
+  for (const auto& input : inputs) mirror_.apply(input);
+  const Geometry geometry = judgeGeometry(frame, angulation, t_now_ns);
+
+  OutputFrame out;
+  FrameRecord& r = out.record;
+  r.seq = frame.sequence;
+  r.t_capture_ns = frame.t_capture_ns;
+  r.angulation = angulation;
+  r.detector = config_.detector;
+  r.bits = frame.image.bits;
+  r.view = geometry.view;
+  r.state = geometry.state;
+  r.reason = geometry.reason;
+  r.inputs_applied = inputs.size();
+  r.tracking = tracker_ != nullptr;
+  r.registration = registrationFor(frame, geometry);
+  r.soi_model_mm = soi_;
+  r.soi_mm = transformPoint(r.registration.shown.pose, soi_);
+  if (geometry.view) r.mirror = mirror_.frame(*geometry.view, r.soi_mm);
+  r.mirror_state = mirror_.state();
+  r.settings = drawSettings();
+
+  greyToBgr(frame.image, config_.overlay.window, config_.overlay.level, out.bgr);
+  const LayerOutcome layer = drawLayer(out.bgr, geometry, r.registration.shown.pose, r.mirror);
+  r.layer = layer.record;
+  r.annotations = drawAnnotations(out.bgr, r, layer);
   return out;
 }
 

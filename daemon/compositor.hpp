@@ -1,8 +1,16 @@
 #pragma once
-// Turns one captured frame into one output frame: the angulation valid at its
-// capture time decides the geometry and the safety state, the mirror follows
-// its input, the overlay is drawn, and the frame's JSON record is built.
-#include <nlohmann/json.hpp>
+// Turns one captured frame into one output frame, in steps that each read on
+// their own: the angulation valid at its capture time decides the geometry and
+// the safety state; the registration gives the pose; the mirror follows its
+// input; the 3D layer (or the CPU centerlines) and the annotations are drawn;
+// the frame's record is filled.
+//
+// Frames: the mirror, the spot of interest and every annotation are computed in
+// the patient frame (LPS). Only the 3D layer is rendered in the model's frame
+// (the volume stays where it was scanned): its camera and mirror are the patient
+// ones moved by the inverse pose, and the mirror it shows is moved back by the
+// pose. MirrorFrame derives its reflection from its pose, so no quantity of one
+// frame can be paired with another's.
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -14,6 +22,7 @@
 #include "core/mirror_controller.hpp"
 #include "core/vessel_model.hpp"
 #include "daemon/config.hpp"
+#include "daemon/frame_record.hpp"
 #include "registration/registration.hpp"
 #include "registration/tracker.hpp"
 #include "render/cpu_overlay.hpp"
@@ -30,11 +39,7 @@ Scene sceneFrom(const Config& config, const CarmView& view, const MirrorState& s
 
 struct OutputFrame {
   cv::Mat bgr;
-  std::uint64_t seq = 0;
-  TimeNs t_capture_ns = 0;
-  TimeNs t_output_ns = 0;
-  OverlayState state = OverlayState::Hidden;
-  nlohmann::json record;  // one line of frames.jsonl, less t_output_ns
+  FrameRecord record;  // one line of frames.jsonl, once the pipeline stamps t_output_ns
 };
 
 class Compositor {
@@ -62,16 +67,26 @@ class Compositor {
     OverlayState state = OverlayState::Hidden;
     std::string reason;
   };
+  // What the 3D layer step drew.
+  struct LayerOutcome {
+    bool drawn = false;
+    LayerRecord record;
+    std::optional<MirrorFrame> shown_mirror;  // the mirror the picture shows (patient frame)
+  };
+
   Geometry judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                          TimeNs t_now_ns) const;
+  TrackedRegistration registrationFor(const Frame& frame, const Geometry& geometry);
+  LayerOutcome drawLayer(cv::Mat& bgr, const Geometry& geometry, const Eigen::Matrix4d& pose,
+                         const std::optional<MirrorFrame>& mirror);
+  OverlayAnnotations drawAnnotations(cv::Mat& bgr, const FrameRecord& record, const LayerOutcome& layer) const;
+  DrawSettings drawSettings() const;
 
   const Config& config_;
   const VesselModel& model_;
   Eigen::Vector3d soi_;
   double soi_radius_mm_;
   MirrorController mirror_;
-  TrackedRegistration registrationFor(const Frame& frame, const Geometry& geometry);
-
   LayerRenderer* renderer_;
   bool wait_for_layer_;
   RegistrationTracker* tracker_;

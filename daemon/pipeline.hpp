@@ -1,5 +1,7 @@
 #pragma once
-// `carmd run`: sources (one thread each) -> mailboxes -> compositor -> sinks.
+// `carmd run` and `carmd replay`: the three run modes (run_modes.cpp) build their
+// sources and sinks through PipelineBuilder and run the one frame loop
+// (pipeline.cpp): sources (one thread each) -> mailboxes -> compositor -> sinks.
 #include <Eigen/Core>
 #include <atomic>
 #include <optional>

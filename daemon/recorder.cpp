@@ -46,7 +46,7 @@ Recorder::~Recorder() {
   if (thread_.joinable()) thread_.join();
 }
 
-void Recorder::write(cv::Mat bgr, nlohmann::json record) {
+void Recorder::write(cv::Mat bgr, FrameRecord record) {
   std::unique_lock lock(mutex_);
   cv_.wait(lock, [&] { return queue_.size() < kMaxQueued || !error_.empty(); });
   if (!error_.empty()) throw RecorderError(error_);
@@ -69,10 +69,10 @@ void Recorder::run() {
     char name[32];
     std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(index));
     const auto png = dir_ / "frames" / name;
-    item.record["png"] = std::string("frames/") + name;
+    item.record.png = std::string("frames/") + name;
     const bool ok = cv::imwrite(png.string(), item.bgr);
     if (ok) {
-      jsonl_ << item.record.dump() << '\n';
+      jsonl_ << toJson(item.record).dump() << '\n';
       jsonl_.flush();  // a crash or SIGKILL still leaves every completed line
     }
     std::lock_guard lock(mutex_);

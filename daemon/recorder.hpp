@@ -13,6 +13,8 @@
 #include <string>
 #include <thread>
 
+#include "daemon/frame_record.hpp"
+
 namespace carmd {
 
 // The recording directory was refused (already holds a run, cannot be created): bad input.
@@ -38,7 +40,8 @@ class Recorder {
   Recorder(const Recorder&) = delete;
   Recorder& operator=(const Recorder&) = delete;
 
-  void write(cv::Mat bgr, nlohmann::json record);
+  // Names the frame's PNG in its record, then queues both.
+  void write(cv::Mat bgr, FrameRecord record);
   // Waits for every queued frame, then writes summary.json (atomically).
   void finish(const nlohmann::json& summary);
   std::uint64_t written() const;
@@ -47,7 +50,7 @@ class Recorder {
  private:
   struct Item {
     cv::Mat bgr;
-    nlohmann::json record;
+    FrameRecord record;
   };
   void run();
 

@@ -91,7 +91,7 @@ void drawPointer(cv::Mat& img, const Eigen::Vector2d& target, const cv::Scalar& 
 }
 
 void drawMirror(cv::Mat& img, const OverlayInput& in, const std::vector<Eigen::Vector3d>& pts,
-                const OverlayStyle& style) {
+                const OverlayStyle& style, OverlayAnnotations& drawn) {
   const CarmView& view = *in.view;
   const MirrorFrame& mirror = *in.mirror;
   const MirrorPose& pose = mirror.pose;
@@ -128,8 +128,9 @@ void drawMirror(cv::Mat& img, const OverlayInput& in, const std::vector<Eigen::V
   if (style.cpu_layer) {
     cv::Mat face = roi * 0.3;
     if (mirror.valid && in.state != OverlayState::Hidden) {
+      const Eigen::Matrix4d M = mirror.M();
       drawModel(face, Eigen::Vector2d(box.x, box.y), view, pts, in.model->segments, in.soi, in.soi_radius_mm, style,
-                in.state, &mirror.M, &pose);
+                in.state, &M, &pose);
     }
     face.copyTo(roi, mask);
   }
@@ -137,13 +138,17 @@ void drawMirror(cv::Mat& img, const OverlayInput& in, const std::vector<Eigen::V
   const bool live = in.state == OverlayState::Live;
   const cv::Scalar frame_colour = live && mirror.aligned ? cv::Scalar(255, 160, 40) : cv::Scalar(180, 180, 180);
   cv::polylines(img, poly, true, frame_colour, 2, cv::LINE_AA);
+  for (const auto& p : outline) drawn.mirror_outline_px.push_back(view.project(p));
   // §3.4: small arrows at the corners pointing to the spot of interest.
   const Eigen::Vector2d soi_px = view.project(in.soi);
   for (const auto& c : corners) {
     const Eigen::Vector2d dir = (soi_px - c).normalized();
     cv::arrowedLine(img, pixel(c), pixel(c + 16.0 * dir), frame_colour, 1, cv::LINE_AA, 0, 0.4);
   }
-  if (live && mirror.aligned) drawPointer(img, view.project(transformPoint(mirror.M, in.soi)), {40, 40, 255});
+  if (live && mirror.aligned) {
+    drawn.mirrored_soi_px = view.project(transformPoint(mirror.M(), in.soi));
+    drawPointer(img, *drawn.mirrored_soi_px, {40, 40, 255});
+  }
 }
 
 void drawBanner(cv::Mat& img, OverlayState state, const std::string& text) {
@@ -200,7 +205,8 @@ void compositeLayer(cv::Mat& bgr, const std::uint8_t* rgba, bool grey) {
   }
 }
 
-void drawOverlay(cv::Mat& bgr, const OverlayInput& in, const OverlayStyle& style) {
+OverlayAnnotations drawOverlay(cv::Mat& bgr, const OverlayInput& in, const OverlayStyle& style) {
+  OverlayAnnotations drawn;
   if (in.state != OverlayState::Hidden && in.view && in.model) {
     std::vector<Eigen::Vector3d> pts;
     pts.reserve(in.model->points.size());
@@ -209,10 +215,14 @@ void drawOverlay(cv::Mat& bgr, const OverlayInput& in, const OverlayStyle& style
     if (style.cpu_layer)
       drawModel(bgr, Eigen::Vector2d::Zero(), view, pts, in.model->segments, in.soi, in.soi_radius_mm, style,
                 in.state, nullptr, nullptr);
-    if (in.state == OverlayState::Live && view.depth(in.soi) > 0) drawPointer(bgr, view.project(in.soi), {40, 40, 255});
-    if (style.mirror_enabled && in.mirror) drawMirror(bgr, in, pts, style);
+    if (in.state == OverlayState::Live && view.depth(in.soi) > 0) {
+      drawn.soi_px = view.project(in.soi);
+      drawPointer(bgr, *drawn.soi_px, {40, 40, 255});
+    }
+    if (style.mirror_enabled && in.mirror) drawMirror(bgr, in, pts, style, drawn);
   }
   drawBanner(bgr, in.state, in.status_text);
+  return drawn;
 }
 
 }  // namespace carmd

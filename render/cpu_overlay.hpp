@@ -4,7 +4,9 @@
 // outline with the reflected centerlines inside its face. It stands until the EGL
 // ray caster lands, and stays as the fallback that needs no GL at all.
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "core/geometry.hpp"
 #include "core/image.hpp"
@@ -49,7 +51,15 @@ struct OverlayInput {
 // Grey frame -> BGR8 with window/level (window <= 0: the full range of `bits`).
 void greyToBgr(const GreyImage& grey, double window, double level, cv::Mat& bgr);
 
-void drawOverlay(cv::Mat& bgr, const OverlayInput& in, const OverlayStyle& style);
+// Where the annotations landed, in image pixels (column, row): what a frame
+// record reports, so that a test or a tester can check the picture's claims.
+struct OverlayAnnotations {
+  std::optional<Eigen::Vector2d> soi_px;           // the red pointer's target: P·soi
+  std::optional<Eigen::Vector2d> mirrored_soi_px;  // the pointer in the mirror: P·M·soi
+  std::vector<Eigen::Vector2d> mirror_outline_px;  // the mirror's drawn outline (empty: not drawn)
+};
+
+OverlayAnnotations drawOverlay(cv::Mat& bgr, const OverlayInput& in, const OverlayStyle& style);
 
 // Composites a premultiplied RGBA layer (top-down rows, frame-sized) over the
 // frame; `grey` drops its colour so a stale layer never looks live.

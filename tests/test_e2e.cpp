@@ -241,9 +241,16 @@ TEST(SimulatedRuns, RealTimeDropsBalance) {
   for (size_t i = 1; i < recs.size(); ++i)
     gaps += recs[i]["seq"].get<std::uint64_t>() - recs[i - 1]["seq"].get<std::uint64_t>() - 1;
   EXPECT_EQ(s["dropped"].get<std::uint64_t>(), gaps);
-  EXPECT_EQ(s["frames_in"].get<std::uint64_t>(),
-            s["frames_out"].get<std::uint64_t>() + s["dropped_mailbox"].get<std::uint64_t>() +
-                s["left_in_mailbox"].get<std::uint64_t>());
+  // Counted independently of the summary: every output frame has its record, and
+  // what came in but was neither output nor overwritten is at most the one frame
+  // a one-slot mailbox can hold at the end (nothing lost between take and output).
+  const auto in = s["frames_in"].get<std::uint64_t>(), out = s["frames_out"].get<std::uint64_t>();
+  const auto overwritten = s["dropped_mailbox"].get<std::uint64_t>();
+  EXPECT_EQ(out, recs.size());
+  ASSERT_GE(in, out + overwritten);
+  EXPECT_LE(in - out - overwritten, 1u) << s;
+  EXPECT_LE(s["left_in_mailbox"].get<std::uint64_t>(), 1u) << s;
+  EXPECT_LE(overwritten, gaps) << "an overwritten frame is a missing sequence number";
   EXPECT_EQ(s["pacing"], "realtime");
   fs::remove_all(dir);
 }
@@ -307,5 +314,102 @@ TEST(SimulatedTracking, RemovesAKnownPoseErrorFrameByFrame) {
   EXPECT_EQ(s["registration"]["refined"].get<int>(), 12);
   EXPECT_EQ(s["registration"]["accepted"].get<int>(), 12);
   EXPECT_EQ(s["registration"]["superseded"].get<int>(), 0);  // step mode: one frame at a time
+  fs::remove_all(dir);
+}
+
+namespace {
+Eigen::Vector2d pixelOf(const json& p) { return {p[0].get<double>(), p[1].get<double>()}; }
+
+Eigen::Vector2d projectWith(const Matrix34d& P, const Eigen::Vector3d& x) {
+  const Eigen::Vector3d h = P * x.homogeneous();
+  return h.head<2>() / h.z();
+}
+
+// Even-odd rule over a closed polygon.
+bool insidePolygon(const Eigen::Vector2d& p, const json& polygon) {
+  bool inside = false;
+  const size_t n = polygon.size();
+  for (size_t i = 0, j = n - 1; i < n; j = i++) {
+    const Eigen::Vector2d a = pixelOf(polygon[i]), b = pixelOf(polygon[j]);
+    if ((a.y() > p.y()) != (b.y() > p.y()) && p.x() < (b.x() - a.x()) * (p.y() - a.y()) / (b.y() - a.y()) + a.x())
+      inside = !inside;
+  }
+  return inside;
+}
+
+// The red pointer (BGR 40, 40, 255) ends 5 px up-left of its target, along the
+// diagonal: some pixel on that stretch must be strongly red.
+bool redPointerAt(const cv::Mat& bgr, const Eigen::Vector2d& target) {
+  for (int d = 7; d <= 20; ++d) {
+    const int c = static_cast<int>(std::lround(target.x())) - d, r = static_cast<int>(std::lround(target.y())) - d;
+    if (c < 0 || r < 0 || c >= bgr.cols || r >= bgr.rows) continue;
+    const cv::Vec3b p = bgr.at<cv::Vec3b>(r, c);
+    if (p[2] > 200 && p[1] < 110 && p[0] < 110) return true;
+  }
+  return false;
+}
+}  // namespace
+
+// The mirror's pointer marks the mirrored aneurysm, P·M·soi, inside the mirror,
+// whatever the registered pose (the GL layer is drawn in the model's frame, the
+// annotations in the patient's: a frame mix-up puts the pointer beside the mirror).
+TEST(SimulatedRuns, PointersMarkTheSpotAndItsMirrorImageUnderAnyPose) {
+  struct Case {
+    const char* sets;
+    bool identity;
+  };
+  const Case cases[] = {
+      {"--set registration.sim_error_deg=10.0 --set 'registration.sim_error_mm=[15.0,0.0,0.0]'", false},
+      {"--set registration.sim_error_deg=6.0 --set 'registration.sim_error_mm=[-4.0,9.0,3.0]' "
+       "--set mirror.shape='\"circle\"' --set carm.primary_deg=-25.0",
+       false},
+      {"", true},
+  };
+  for (const Case& c : cases) {
+    const fs::path dir = freshDir("pointer");
+    const auto r = runCarmd(std::string("run --sim --pacing step --frames 3 --set registration.tracking=false ") +
+                            c.sets + " --record " + dir.string());
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    const auto recs = readJsonl(dir / "frames.jsonl");
+    ASSERT_EQ(recs.size(), 3u);
+    for (const auto& rec : recs) {
+      ASSERT_EQ(rec["layer"]["renderer"], "gl") << rec["layer"];
+      const Eigen::Matrix4d pose = matrix<4, 4>(rec["registration"]["pose"]);
+      ASSERT_EQ((pose - Eigen::Matrix4d::Identity()).norm() < 1e-12, c.identity) << c.sets;
+      const Matrix34d P = matrix<3, 4>(rec["P"]);
+      const Eigen::Matrix4d M = matrix<4, 4>(rec["mirror"]["M"]);
+      const Eigen::Vector3d soi = vec3(rec["soi_mm"]);
+      const json& a = rec["annotations"];
+      ASSERT_FALSE(a["soi_px"].is_null()) << a;
+      ASSERT_FALSE(a["mirrored_soi_px"].is_null()) << a;
+      EXPECT_LT((pixelOf(a["soi_px"]) - projectWith(P, soi)).norm(), 1e-6);
+      const Eigen::Vector2d mirrored = pixelOf(a["mirrored_soi_px"]);
+      EXPECT_LT((mirrored - projectWith(P, transformPoint(M, soi))).norm(), 1e-6) << c.sets;
+      ASSERT_GE(a["mirror_outline_px"].size(), 4u);
+      EXPECT_TRUE(insidePolygon(mirrored, a["mirror_outline_px"]))
+          << c.sets << ": the mirrored spot " << mirrored.transpose() << " is outside the mirror";
+      // The aligned mirror shows the spot at its centre's pixel (§2.2).
+      EXPECT_LT((mirrored - projectWith(P, vec3(rec["mirror"]["center_mm"]))).norm(), 1e-3);
+      // And that is where the pointers are drawn in the picture.
+      const cv::Mat png = cv::imread((dir / rec["png"].get<std::string>()).string());
+      EXPECT_TRUE(redPointerAt(png, mirrored)) << rec["png"];
+      EXPECT_TRUE(redPointerAt(png, pixelOf(a["soi_px"]))) << rec["png"];
+    }
+    fs::remove_all(dir);
+  }
+}
+
+// Where a pointer is not drawn its annotation is null: a stale frame claims none.
+TEST(SimulatedRuns, AStaleFrameAnnotatesNoPointers) {
+  const fs::path dir = freshDir("pointer-stale");
+  ASSERT_EQ(runCarmd("run --sim --pacing step --frames 12 --set carm.update_hz=3 --record " + dir.string()).exit_code, 0);
+  int stale = 0;
+  for (const auto& rec : readJsonl(dir / "frames.jsonl")) {
+    if (rec["overlay_state"] != "stale") continue;
+    ++stale;
+    EXPECT_TRUE(rec["annotations"]["soi_px"].is_null()) << rec["annotations"];
+    EXPECT_TRUE(rec["annotations"]["mirrored_soi_px"].is_null()) << rec["annotations"];
+  }
+  EXPECT_GT(stale, 0);
   fs::remove_all(dir);
 }

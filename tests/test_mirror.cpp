@@ -145,7 +145,7 @@ TEST(MirrorController, OrbitKeepsTheMirrorAlignedAndAtItsDistance) {
     ASSERT_TRUE(f.valid);
     ASSERT_NEAR((f.pose.center - S).norm(), mc.state().distance_mm, 1e-9);
     ASSERT_LE(std::abs(mc.state().elevation_deg), 75.0);
-    const Eigen::Vector3d Sm = transformPoint(f.M, S);
+    const Eigen::Vector3d Sm = transformPoint(f.M(), S);
     ASSERT_LT((view.project(Sm) - view.project(f.pose.center)).norm(), 1e-6);
     travel = std::max(travel, (f.pose.center - start).norm());
   }
@@ -159,7 +159,7 @@ TEST(MirrorController, TiltBreaksAlignmentAndSnapRestoresIt) {
   mc.apply({0, MirrorAction::Tilt, 10, 0});
   MirrorFrame f = mc.frame(view, S);
   EXPECT_FALSE(f.aligned);
-  EXPECT_GT((view.project(transformPoint(f.M, S)) - view.project(f.pose.center)).norm(), 5.0);
+  EXPECT_GT((view.project(transformPoint(f.M(), S)) - view.project(f.pose.center)).norm(), 5.0);
   mc.apply({0, MirrorAction::SnapAlign});
   f = mc.frame(view, S);
   EXPECT_TRUE(f.aligned);

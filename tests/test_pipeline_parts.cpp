@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
+#include <optional>
 #include <thread>
 
 #include "core/mailbox.hpp"
@@ -23,15 +25,31 @@ TEST(Mailbox, KeepsTheNewestAndCountsOverwrites) {
 }
 
 TEST(Mailbox, ProducerNeverWaitsForASlowConsumer) {
+  // Nobody takes while the producer runs (it would hang here if publish waited
+  // for a consumer); the one value left is the newest, and the counts balance.
   Mailbox<std::vector<int>> box;
-  std::atomic<bool> done{false};
   std::thread producer([&] {
     for (int i = 0; i < 100000; ++i) box.publish(std::vector<int>(16, i));
-    done = true;
   });
-  producer.join();  // finishes with nobody taking
-  EXPECT_TRUE(done);
-  EXPECT_EQ(box.counters().dropped, 99999u);
+  producer.join();
+  const MailboxCounters before = box.counters();
+  EXPECT_EQ(before.published, 100000u);
+  EXPECT_EQ(before.taken, 0u);
+  EXPECT_EQ(before.dropped, 99999u);
+  const auto last = box.take();
+  ASSERT_TRUE(last.has_value());
+  EXPECT_EQ(*last, std::vector<int>(16, 99999));
+  EXPECT_FALSE(box.take().has_value());
+}
+
+TEST(Mailbox, CloseWakesAWaitingConsumerEmptyHanded) {
+  Mailbox<int> box;
+  std::optional<int> got = 7;
+  std::thread consumer([&] { got = box.waitTake(std::chrono::hours(1)); });
+  box.close();
+  consumer.join();  // would hang for an hour if close() did not wake it
+  EXPECT_FALSE(got.has_value());
+  EXPECT_TRUE(box.closed());
 }
 
 TEST(EventQueue, KeepsOrderAndDropsOldestWhenFull) {
@@ -100,12 +118,12 @@ TEST(StepClock, AdvancingDeliversExactlyWhatIsDueAndIsRepeatable) {
 
 TEST(RealTimePacer, StopWakesAWaitingSource) {
   RealTimePacer pacer;
-  std::atomic<bool> returned{false};
-  std::thread t([&] {
-    pacer.waitUntil(pacer.origin() + 3600 * kNsPerS);
-    returned = true;
-  });
+  EXPECT_TRUE(pacer.waitUntil(pacer.origin()));  // a time already come: true at once
+  std::optional<bool> result;
+  std::thread t([&] { result = pacer.waitUntil(pacer.origin() + 3600 * kNsPerS); });
   pacer.stop();
-  t.join();
-  EXPECT_TRUE(returned);
+  t.join();  // would hang for an hour if stop() did not wake it
+  ASSERT_TRUE(result.has_value());
+  EXPECT_FALSE(*result) << "a wait ended by stop() must say so, not that its time came";
+  EXPECT_FALSE(pacer.waitUntil(pacer.origin())) << "a stopped pacer lets no source wait on";
 }

@@ -1,0 +1,183 @@
+#include "daemon/pipeline_builder.hpp"
+
+#include <spdlog/spdlog.h>
+
+#include "daemon/recorder.hpp"
+#include "drivers/v4l2_output.hpp"
+#include "render/raycast_scene.hpp"
+#include "sim/sources.hpp"
+
+namespace carmd {
+
+Pipeline::Pipeline() = default;
+Pipeline::~Pipeline() = default;
+Pipeline::Pipeline(Pipeline&&) noexcept = default;
+Pipeline& Pipeline::operator=(Pipeline&&) noexcept = default;
+
+nlohmann::json devicesJson(const std::vector<DeviceReport>& devices) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const DeviceReport& d : devices) {
+    const DeviceStatus s = d.status();
+    nlohmann::json j = {{"device", s.device},   {"state", toString(s.state)}, {"reason", s.reason},
+                        {"transitions", s.transitions}, {"losses", s.losses}, {"reopens", s.reopens},
+                        {"errors", s.errors}};
+    if (d.counters) j.update(d.counters());
+    out[d.role] = std::move(j);
+  }
+  return out;
+}
+
+namespace {
+
+// The composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
+std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
+  if (config.output.v4l2_device.empty()) return nullptr;
+  drivers::V4l2OutputOptions out;
+  out.device = config.output.v4l2_device;
+  out.width = config.detector.width;
+  out.height = config.detector.height;
+  out.format = *drivers::parseOutputPixelFormat(config.output.v4l2_format);
+  out.fps = config.input.v4l2_fps;
+  return std::make_unique<drivers::V4l2OutputSink>(out);
+}
+
+// The configured display: a window for the bench or the KMS screen for the kiosk.
+std::unique_ptr<DisplaySink> openDisplaySink(const Config& config) {
+  if (config.output.display == "none") return nullptr;
+  DisplayOptions d;
+  d.kind = config.output.display;
+  d.drm_device = config.output.drm_device;
+  d.connector = config.output.connector;
+  d.width = config.output.window_width;
+  d.height = config.output.window_height;
+  d.fullscreen = config.output.fullscreen;
+  return openDisplay(d);
+}
+
+// TODO(merge): the sinks' own status() once branch worker lands.
+DeviceStatus statusOf(const drivers::V4l2OutputSink& out) {
+  DeviceStatus s;
+  s.device = out.format().path;
+  s.state = out.state() == drivers::OutputState::Ready ? DeviceState::Running : DeviceState::Lost;
+  s.reason = out.lastError();
+  s.reopens = out.counters().reopens;
+  s.errors = out.counters().errors;
+  return s;
+}
+DeviceStatus statusOf(const DisplaySink& display) {
+  DeviceStatus s;
+  s.device = display.description();
+  s.state = display.state() == DisplayState::Running ? DeviceState::Running
+            : display.state() == DisplayState::Closed ? DeviceState::Closed
+                                                      : DeviceState::Lost;
+  s.reason = display.stateReason();
+  return s;
+}
+
+sim::MirrorScript mirrorScript(const Config& c) {
+  return {c.mirror.input_hz, c.mirror.azimuth_amplitude_deg, c.mirror.elevation_amplitude_deg, c.mirror.period_s};
+}
+
+}  // namespace
+
+PipelineBuilder::PipelineBuilder(const RunOptions& options) : options_(options) {
+  // The recording directory is checked before any work and created only once the
+  // pipeline runs, so a refusal or a failed start leaves nothing (and no old run lost).
+  if (options_.record_dir) Recorder::checkTarget(*options_.record_dir, options_.overwrite);
+}
+
+PipelineBuilder& PipelineBuilder::world(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
+                                        const VesselModel* spots) {
+  PipelineWorld& w = pipeline_.world;
+  w.model = &model;
+  w.machine_pose = machine_pose;
+  const VesselModel& with_spots = model.spots_of_interest.empty() && spots ? *spots : model;
+  if (!with_spots.spots_of_interest.empty()) {
+    w.soi = with_spots.spots_of_interest.front();
+    w.soi_radius_mm = with_spots.spot_radii_mm.empty() ? 0.0 : with_spots.spot_radii_mm.front();
+  } else {
+    w.soi = model.centroid();
+  }
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::renderer(const Volume& volume, bool automatic_window) {
+  const Config& config = options_.config;
+  const auto window = automatic_window ? valueWindow(volume, config.overlay.value_min, config.overlay.value_max)
+                                       : std::pair{0.0, 1.0};  // the phantom holds contrast fractions
+  pipeline_.renderer = std::make_unique<LayerRenderer>(volume, window.first, window.second, config.egl_device);
+  const EglInfo& egl = pipeline_.renderer->eglInfo();
+  spdlog::info("3D layer: {} ({}, EGL {})", egl.gl_renderer, egl.gl_version, egl.platform);
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::pacing(bool step) {
+  if (step) {
+    auto clock = std::make_unique<StepClock>();
+    pipeline_.step_clock = clock.get();
+    pipeline_.pacer = std::move(clock);
+  } else {
+    pipeline_.pacer = std::make_unique<RealTimePacer>();
+  }
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::keep(std::shared_ptr<const void> object) {
+  pipeline_.keep.push_back(std::move(object));
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::frames(std::unique_ptr<Source<Frame>> source,
+                                         std::function<TimeNs(std::uint64_t)> step_time) {
+  pipeline_.frames = std::move(source);
+  pipeline_.step_time = std::move(step_time);
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::angulation(std::unique_ptr<Source<Timed<Angulation>>> source) {
+  pipeline_.angulation = std::move(source);
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::inputs(std::unique_ptr<Source<MirrorInput>> source) {
+  pipeline_.inputs = std::move(source);
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::scriptedInputs() {
+  return inputs(std::make_unique<sim::SimMirrorInputSource>(mirrorScript(options_.config), pacer()));
+}
+
+PipelineBuilder& PipelineBuilder::device(DeviceReport report) {
+  pipeline_.devices.push_back(std::move(report));
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::summary(nlohmann::json about) {
+  pipeline_.summary.update(about);
+  return *this;
+}
+
+Pipeline PipelineBuilder::build() {
+  const Config& config = options_.config;
+  pipeline_.v4l2_out = openV4l2Output(config);
+  if (drivers::V4l2OutputSink* out = pipeline_.v4l2_out.get()) {
+    device({"v4l2_output", [out] { return statusOf(*out); }, [out] {
+              const drivers::OutputCounters oc = out->counters();
+              return nlohmann::json{{"submitted", oc.submitted}, {"written", oc.written},
+                                    {"superseded", oc.superseded}, {"not_ready", oc.not_ready},
+                                    {"rejected", oc.rejected}};
+            }});
+  }
+  pipeline_.display = openDisplaySink(config);
+  if (DisplaySink* display = pipeline_.display.get()) {
+    device({"display", [display] { return statusOf(*display); }, [display] {
+              const DisplayCounters dc = display->counters();
+              return nlohmann::json{{"accepted", dc.accepted}, {"presented", dc.presented},
+                                    {"superseded", dc.superseded}, {"rejected", dc.rejected}};
+            }});
+  }
+  return std::move(pipeline_);
+}
+
+}  // namespace carmd

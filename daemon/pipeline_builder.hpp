@@ -1,0 +1,106 @@
+#pragma once
+// What one `carmd run` / `carmd replay` needs, built the same way for the three
+// run modes (simulator, the suite's devices, a recorded run): the model and its
+// spot of interest, the 3D layer service, the pacing, the three sources, the
+// sinks and the device reports. Each mode (daemon/run_modes.cpp) only says which
+// sources it reads; the builder does the rest, and runPipeline (pipeline.cpp)
+// runs what it built.
+#include <Eigen/Core>
+#include <functional>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "core/device_status.hpp"
+#include "core/mailbox.hpp"
+#include "core/mirror_controller.hpp"
+#include "core/pacer.hpp"
+#include "core/source.hpp"
+#include "core/vessel_model.hpp"
+#include "core/volume.hpp"
+#include "daemon/pipeline.hpp"
+#include "render/display_sink.hpp"
+#include "render/layer_renderer.hpp"
+
+namespace carmd {
+namespace drivers {
+class V4l2OutputSink;
+}
+
+// What one run overlays: the model, its spot of interest (model frame) and the
+// stored (machine-based) model -> patient pose the registration starts from.
+struct PipelineWorld {
+  const VesselModel* model = nullptr;
+  Eigen::Vector3d soi = Eigen::Vector3d::Zero();
+  double soi_radius_mm = 0.0;
+  Eigen::Matrix4d machine_pose = Eigen::Matrix4d::Identity();
+};
+
+// One device in summary.json (and later the status API): its DeviceStatus and
+// its own counters, reported the same way for every device.
+struct DeviceReport {
+  std::string role;  // "capture", "angulation", "mirror", "v4l2_output", "display"
+  std::function<DeviceStatus()> status;
+  std::function<nlohmann::json()> counters;  // device-specific; may be empty
+};
+nlohmann::json devicesJson(const std::vector<DeviceReport>& devices);
+
+// Everything a run owns, in the order it must be torn down in reverse: what the
+// sources read first, then the pacer they wait on, the sources, the sinks.
+struct Pipeline {
+  std::vector<std::shared_ptr<const void>> keep;  // the scenario, the recorded run
+  PipelineWorld world;
+  std::unique_ptr<Pacer> pacer;
+  StepClock* step_clock = nullptr;  // the pacer, in step mode
+  std::unique_ptr<LayerRenderer> renderer;
+  std::unique_ptr<Source<Frame>> frames;
+  std::unique_ptr<Source<Timed<Angulation>>> angulation;
+  std::unique_ptr<Source<MirrorInput>> inputs;
+  std::function<TimeNs(std::uint64_t)> step_time;  // step mode: when output frame k is due, from the origin
+  std::unique_ptr<drivers::V4l2OutputSink> v4l2_out;
+  std::unique_ptr<DisplaySink> display;
+  std::vector<DeviceReport> devices;
+  nlohmann::json summary;  // what the mode says about itself ("source", the file...)
+  Pipeline();
+  ~Pipeline();
+  Pipeline(Pipeline&&) noexcept;
+  Pipeline& operator=(Pipeline&&) noexcept;
+};
+
+class PipelineBuilder {
+ public:
+  // Checks the recording target before any work: a refusal leaves nothing.
+  explicit PipelineBuilder(const RunOptions& options);
+
+  // The model (which must outlive the run), its spot of interest (its own, else
+  // `spots`'s, else its centroid) and the stored pose.
+  PipelineBuilder& world(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
+                         const VesselModel* spots = nullptr);
+  // The 3D layer service for `volume` (automatic value window, or the phantom's
+  // [0, 1]). No usable EGL device is a RenderError before anything is recorded.
+  PipelineBuilder& renderer(const Volume& volume, bool automatic_window);
+  PipelineBuilder& pacing(bool step);
+  Pacer& pacer() { return *pipeline_.pacer; }
+  PipelineBuilder& keep(std::shared_ptr<const void> object);
+  PipelineBuilder& frames(std::unique_ptr<Source<Frame>> source, std::function<TimeNs(std::uint64_t)> step_time = {});
+  PipelineBuilder& angulation(std::unique_ptr<Source<Timed<Angulation>>> source);
+  PipelineBuilder& inputs(std::unique_ptr<Source<MirrorInput>> source);
+  // The simulator's scripted mirror swing (mirror.* settings) as the mirror input.
+  PipelineBuilder& scriptedInputs();
+  PipelineBuilder& device(DeviceReport report);
+  PipelineBuilder& summary(nlohmann::json about);
+  // Adds the sinks every mode has, the V4L2 output and the display as
+  // configured, and hands the pipeline over.
+  Pipeline build();
+
+ private:
+  const RunOptions& options_;
+  Pipeline pipeline_;
+};
+
+// Runs a built pipeline until run.frames output frames, the sources end, or
+// `stop` is set (SIGINT/SIGTERM). Returns the process exit code.
+int runPipeline(const RunOptions& options, Pipeline& pipeline, const std::atomic<bool>& stop);
+
+}  // namespace carmd

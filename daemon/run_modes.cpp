@@ -1,0 +1,224 @@
+// The three run modes: which sources each reads. Everything else (the world, the
+// 3D layer, pacing, sinks, device reports) goes through PipelineBuilder, and the
+// frames through the one loop in pipeline.cpp.
+#include <spdlog/spdlog.h>
+
+#include <Eigen/Geometry>
+#include <numbers>
+
+#include "daemon/commands.hpp"
+#include "daemon/json_eigen.hpp"
+#include "daemon/pipeline.hpp"
+#include "daemon/pipeline_builder.hpp"
+#include "drivers/angulation_link.hpp"
+#include "drivers/hid_source.hpp"
+#include "drivers/v4l2_capture.hpp"
+#include "drivers/xa_replay.hpp"
+#include "sim/scenario.hpp"
+#include "sim/sources.hpp"
+
+namespace carmd {
+
+sim::ScenarioParams scenarioParams(const Config& c) {
+  sim::ScenarioParams p;
+  p.phantom.seed = static_cast<std::uint64_t>(c.sim.seed);
+  p.phantom.generations = c.sim.generations;
+  p.phantom.aneurysm_radius_mm = c.sim.aneurysm_radius_mm;
+  p.volume_dim = c.sim.volume_dim;
+  p.voxel_mm = c.sim.voxel_mm;
+  p.fluoro.bits = c.bits;
+  p.fluoro.photons_per_pixel = c.sim.photons_per_pixel;
+  p.fluoro.electronic_noise = c.sim.electronic_noise;
+  p.fluoro.shutter_radius_frac = c.sim.shutter_radius;
+  p.fluoro.seed = static_cast<std::uint64_t>(c.sim.seed) * 7919u + 11u;
+  return p;
+}
+
+namespace {
+
+sim::AngulationTrajectory trajectory(const Config& c) {
+  sim::AngulationTrajectory t;
+  t.from = c.angulation;
+  t.to = c.angulation;
+  t.to.primary_deg = c.move.primary_deg;
+  t.to.secondary_deg = c.move.secondary_deg;
+  t.moves = c.move.enabled;
+  t.start_s = c.move.start_s;
+  t.duration_s = c.move.duration_s;
+  return t;
+}
+
+// The stored (machine-based) model pose of a simulated run: identity, the
+// simulator's truth, unless the configuration displaces it so that tracking has
+// an error to remove (a rotation about the model centroid and a shift).
+Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) {
+  const Eigen::Vector3d centroid = model.centroid();
+  // A fixed oblique axis: the error is reproducible and not about any view's beam.
+  const Eigen::Matrix3d R =
+      Eigen::AngleAxisd(c.registration.sim_error_deg * std::numbers::pi / 180.0, Eigen::Vector3d(1, 2, 3).normalized())
+          .toRotationMatrix();
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  T.topLeftCorner<3, 3>() = R;
+  T.topRightCorner<3, 1>() = centroid - R * centroid + c.registration.sim_error_mm;
+  return T;
+}
+
+// TODO(merge): the drivers' own status() once branch devstate lands.
+DeviceStatus statusOf(const drivers::V4l2CaptureSource& capture) {
+  DeviceStatus s;
+  s.device = capture.format().path;
+  s.state = capture.state() == drivers::CaptureState::Streaming ? DeviceState::Running : DeviceState::Lost;
+  s.reason = capture.lastError();
+  s.reopens = capture.counters().reopens;
+  return s;
+}
+
+}  // namespace
+
+int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
+  const Config& config = options.config;
+  PipelineBuilder build(options);
+  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.seed,
+               config.sim.volume_dim, config.sim.voxel_mm);
+  auto scenario = std::make_shared<const sim::Scenario>(
+      sim::buildScenario(scenarioParams(config), -config.angulation.table_mm));
+  build.keep(scenario);
+  // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
+  const VesselModel& model = options.model ? *options.model : scenario->model;
+  if (model.spots_of_interest.empty() && scenario->model.spots_of_interest.empty())
+    throw std::runtime_error("no spot of interest: the phantom has no aneurysm");
+  build.world(model, simulatedMachinePose(config, model), &scenario->model);
+  if (config.overlay.gl)
+    build.renderer(options.volume ? *options.volume : scenario->volume, options.volume.has_value());
+
+  // Trace the start view's rays now, so the first frame is not late by that work.
+  scenario->fluoro->lineIntegrals(makeCarmView(config.angulation, config.detector));
+
+  build.pacing(config.run.pacing == Pacing::Step);
+  const TimeNs frame_period = periodFromRateNs(config.sim.fps);
+  build.frames(std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory(config), config.detector,
+                                                     config.sim.fps, build.pacer()),
+               [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
+  build.angulation(std::make_unique<sim::SimAngulationSource>(trajectory(config), config.carm_update_hz, build.pacer()));
+  build.scriptedInputs();
+  build.summary({{"source", "simulator"}});
+  Pipeline pipeline = build.build();
+  return runPipeline(options, pipeline, stop);
+}
+
+int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
+  const Config& config = options.config;
+  if (!options.model) throw UsageError("run: a --model is needed with the suite's devices (or use --sim)");
+  if (config.run.pacing == Pacing::Step) throw UsageError("run: step pacing is for the simulator and replay only");
+  PipelineBuilder build(options);
+  build.world(*options.model, Eigen::Matrix4d::Identity());
+  if (config.overlay.gl && options.volume) build.renderer(*options.volume, true);
+  build.pacing(false);
+
+  drivers::V4l2CaptureOptions capture;
+  capture.device = config.input.v4l2_device;
+  capture.width = config.detector.width;
+  capture.height = config.detector.height;
+  capture.fps = config.input.v4l2_fps;
+  capture.buffers = config.input.v4l2_buffers;
+  capture.no_signal_after_intervals = config.input.no_signal_after_frames;
+  capture.formats.clear();
+  for (const std::string& f : config.input.v4l2_formats) capture.formats.push_back(*drivers::parseCapturePixelFormat(f));
+  auto frame_source = std::make_unique<drivers::V4l2CaptureSource>(capture);
+  spdlog::info("frames: {}", frame_source->name());
+  const drivers::V4l2CaptureSource* grabber = frame_source.get();
+  build.device({"capture", [grabber] { return statusOf(*grabber); }, [grabber] {
+                  const drivers::CaptureCounters cc = grabber->counters();
+                  return nlohmann::json{{"frames", cc.frames},         {"drops", cc.drops},
+                                        {"corrupt", cc.corrupt},       {"wrong_size", cc.wrong_size},
+                                        {"no_signal", cc.no_signal},   {"dequeue_stamped", cc.dequeue_stamped}};
+                }});
+  build.frames(std::move(frame_source));
+
+  drivers::AngulationLinkOptions link;
+  link.stale_after_ns = static_cast<TimeNs>(config.stale_after_ms * kNsPerMs);
+  std::unique_ptr<drivers::AngulationLinkSource> carm_source;
+  if (config.input.angulation == "udp") {
+    drivers::UdpAngulationConfig udp;
+    udp.bind_address = config.input.udp_bind;
+    udp.port = static_cast<std::uint16_t>(config.input.udp_port);
+    udp.link = link;
+    carm_source = std::make_unique<drivers::UdpAngulationSource>(udp);
+  } else {
+    drivers::SerialAngulationConfig serial;
+    serial.device_path = config.input.serial_device;
+    serial.baud = config.input.serial_baud;
+    serial.link = link;
+    carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
+  }
+  const drivers::AngulationLinkSource* carm = carm_source.get();
+  build.device({"angulation",
+                [carm] {
+                  const drivers::LinkStatus ls = carm->status();
+                  DeviceStatus s;
+                  s.device = carm->name();
+                  s.state = ls.health == drivers::LinkHealth::Lost ? DeviceState::Lost : DeviceState::Running;
+                  s.reason = ls.last_problem;
+                  return s;
+                },
+                [carm] { return nlohmann::json{{"health", toString(carm->status().health)}}; }});
+  build.angulation(std::move(carm_source));
+
+  if (config.input.mirror == "hid") {
+    drivers::HidSourceConfig hc;
+    hc.selector = drivers::HidSelector::parse(config.input.hid_device);
+    auto hid = std::make_unique<drivers::HidMirrorSource>(hc);
+    const drivers::HidMirrorSource* h = hid.get();
+    build.device({"mirror", [h] {
+                    DeviceStatus s;
+                    s.device = "hid";
+                    s.state = h->state() == drivers::HidSourceState::Open ? DeviceState::Running : DeviceState::Lost;
+                    s.reason = h->lastProblem();
+                    return s;
+                  },
+                  {}});
+    build.inputs(std::move(hid));
+  } else if (config.input.mirror == "script") {
+    build.scriptedInputs();
+  } else {
+    build.inputs(std::make_unique<IdleSource<MirrorInput>>("no mirror input"));
+  }
+  build.summary({{"source", "devices"}});
+  Pipeline pipeline = build.build();
+  return runPipeline(options, pipeline, stop);
+}
+
+int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  RunOptions options = replay.run;
+  PipelineBuilder build(options);
+  drivers::XaRun recorded = drivers::readXaRun(replay.dicom_path);
+  // The run's table move from the pose's reference position (none without one).
+  const Eigen::Vector3d table =
+      drivers::geTableDisplacementLps(recorded.ge_table, replay.table_reference.value_or(recorded.ge_table));
+  for (Angulation& a : recorded.angulation) a.table_mm = table;
+  auto run = std::make_shared<const drivers::XaRun>(std::move(recorded));
+  Config& config = options.config;
+  config.detector = run->detector;  // the recording's own geometry, not the configured grabber's
+  config.bits = run->frames.front().bits;
+  if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
+
+  build.world(*replay.model, replay.pose);
+  if (config.overlay.gl && options.volume) build.renderer(*options.volume, true);
+  build.pacing(config.run.pacing == Pacing::Step);
+  const auto frames = static_cast<std::uint64_t>(config.run.frames);
+  build.frames(std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames),
+               [run](std::uint64_t k) { return drivers::replayTime(*run, k); });
+  build.angulation(std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames));
+  build.scriptedInputs();
+  build.summary({{"source", "replay"},
+                 {"file", replay.dicom_path},
+                 {"run_frames", run->frames.size()},
+                 {"start_pose", replay.pose_source},
+                 {"table_mm", toJson(table)},
+                 {"soi", replay.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
+                 {"renderer", config.overlay.gl && options.volume ? "gl" : "cpu"}});
+  Pipeline pipeline = build.build();
+  return runPipeline(options, pipeline, stop);
+}
+
+}  // namespace carmd
