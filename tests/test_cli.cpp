@@ -382,12 +382,12 @@ TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
   waitpid(xvfb, nullptr, 0);
   ASSERT_EQ(shown.exit_code, 0) << shown.output;
   const nlohmann::json s = readJson(dir / "summary.json");
-  EXPECT_EQ(s["display"]["accepted"].get<int>(), 10) << s["display"];
-  EXPECT_GE(s["display"]["presented"].get<int>(), 1) << s["display"];
+  EXPECT_EQ(s["devices"]["display"]["accepted"].get<int>(), 10) << s["devices"]["display"];
+  EXPECT_GE(s["devices"]["display"]["presented"].get<int>(), 1) << s["devices"]["display"];
   // Every frame was presented or superseded, but for the newest one, which may still
   // have been waiting for its present when the run ended.
-  const int settled = s["display"]["presented"].get<int>() + s["display"]["superseded"].get<int>();
-  EXPECT_GE(settled, 9) << s["display"];
-  EXPECT_LE(settled, 10) << s["display"];
+  const int settled = s["devices"]["display"]["presented"].get<int>() + s["devices"]["display"]["superseded"].get<int>();
+  EXPECT_GE(settled, 9) << s["devices"]["display"];
+  EXPECT_LE(settled, 10) << s["devices"]["display"];
   fs::remove_all(dir);
 }
