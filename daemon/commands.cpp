@@ -24,7 +24,7 @@
 #include "render/cpu_overlay.hpp"
 #include "render/layer_renderer.hpp"
 #include "render/gl_raycaster.hpp"
-#include "render/volume_io.hpp"
+#include "drivers/volume_io.hpp"
 #include <opencv2/imgcodecs.hpp>
 #include "sim/phantom.hpp"
 #include "sim/scenario.hpp"

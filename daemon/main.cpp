@@ -17,7 +17,7 @@
 #include "daemon/register.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
-#include "render/volume_io.hpp"
+#include "drivers/volume_io.hpp"
 #include "drivers/hid_describe.hpp"
 #include "drivers/hid_descriptor.hpp"
 #include "drivers/hid_recording.hpp"

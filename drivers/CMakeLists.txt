@@ -1,7 +1,23 @@
+# NIfTI volumes through libnifti2 (Debian libnifti2-dev, headers from libniftiio-dev).
+# Found by hand: Debian 12's NIFTIConfig.cmake points at /usr/lib/libznz.so.3.0.0, which
+# the package installs under the multiarch directory instead.
+find_path(CARMD_NIFTI_INCLUDE_DIR nifti2_io.h PATH_SUFFIXES nifti REQUIRED)
+find_library(CARMD_NIFTI2_LIBRARY nifti2 REQUIRED)
+find_library(CARMD_ZNZ_LIBRARY znz REQUIRED)
+
 add_library(carmd_drivers
   device_inventory.cpp
+  # DICOM pixel data decoded once (DCMTK's DicomImage), for XA runs and CT/MR series.
+  dicom_pixels.cpp
   xa_run.cpp
   xa_replay.cpp
+  # 3D volumes from files (drivers/volume_io.hpp): one reader per format.
+  volume_io.cpp
+  volume_common.cpp
+  volume_metaimage.cpp
+  volume_nrrd.cpp
+  volume_nifti.cpp
+  volume_dicom_series.cpp
   # C-arm angulation link: our own wire protocol (docs/angulation-protocol.md) over
   # a serial line (termios) or UDP; plain POSIX/Linux APIs.
   angulation_protocol.cpp
@@ -18,5 +34,7 @@ add_library(carmd_drivers
 )
 # hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
-                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS})
+                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB
+                                            ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY})
+target_include_directories(carmd_drivers SYSTEM PRIVATE ${CARMD_NIFTI_INCLUDE_DIR})
 

@@ -16,10 +16,9 @@ add_library(carmd_render
   egl_context.cpp
   gl_raycaster.cpp
   layer_renderer.cpp
-  volume_io.cpp
 )
 target_include_directories(carmd_render PUBLIC ${OpenCV_INCLUDE_DIRS} PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
-target_link_libraries(carmd_render PUBLIC carmd_core Threads::Threads ${OpenCV_LIBS} PRIVATE OpenGL::EGL OpenGL::OpenGL glm::glm ZLIB::ZLIB DCMTK::DCMTK)
+target_link_libraries(carmd_render PUBLIC carmd_core Threads::Threads ${OpenCV_LIBS} PRIVATE OpenGL::EGL OpenGL::OpenGL glm::glm)
 # The display sinks (render/display_sink.hpp): an X11 window and DRM/KMS + GBM, both
 # through EGL + OpenGL. Debian: libx11-dev libgbm-dev libdrm-dev (xvfb for the tests).
 # GLOBAL: the display tests link them too (X11 to read the window back, libdrm the scanout).

@@ -17,6 +17,7 @@ packages=(
   libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev
   # DICOM; zlib for MetaImage/NRRD/NIfTI compressed volumes
   libdcmtk-dev zlib1g-dev
+  libnifti2-dev  # NIfTI-1/NIfTI-2 volumes (drivers/volume_nifti.cpp); pulls libniftiio-dev's headers
   # VTK .vtp centerlines: expat is the XML tokenizer
   libexpat1-dev
   # tests and benchmarks

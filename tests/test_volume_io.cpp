@@ -1,4 +1,4 @@
-#include "render/volume_io.hpp"
+#include "drivers/volume_io.hpp"
 
 #include <dcmtk/config/osconfig.h>  // must come before every other DCMTK header
 #include <dcmtk/dcmdata/dcrleerg.h>

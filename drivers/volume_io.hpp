@@ -12,13 +12,15 @@
 //     AnatomicalOrientation is ignored, as ITK does (the shared aorta.mha says LPI while its
 //     matrix, diag(-1, -1, 1), is RAI).
 //   - .nrrd / .nhdr: NRRD (LPS or RAS space, converted to LPS).
-//   - .nii / .nii.gz: NIfTI-1 (RAS+, converted to LPS; sform, else qform, else pixdim).
+//   - .nii / .nii.gz: NIfTI-1 or NIfTI-2, read with libnifti2 (RAS+, converted to LPS; sform,
+//     else qform, else pixdim).
 //
-// Why small hand-written readers rather than ITK: MetaImage and NRRD are a text header
-// followed by raw or zlib data, and NIfTI-1 is a fixed 348-byte header followed by raw data,
-// so each reader is a page of code over zlib; ITK is not a dependency of this project and
-// would dwarf the rest of it. DICOM is different (transfer syntaxes, codecs, sequences), so it
-// goes through DCMTK.
+// One file per format: drivers/volume_metaimage.cpp, volume_nrrd.cpp, volume_nifti.cpp,
+// volume_dicom_series.cpp, over what they share (drivers/volume_common.hpp). Why small
+// hand-written MetaImage and NRRD readers rather than ITK: each is a text header followed by
+// raw or zlib data, a page of code over zlib; ITK is not a dependency of this project and
+// would dwarf the rest of it. NIfTI goes through Debian's libnifti2 and DICOM through DCMTK
+// (transfer syntaxes, codecs, sequences; pixels decoded by drivers/dicom_pixels).
 //
 // Values become float: integer types as is, NIfTI scl_slope/scl_inter and DICOM
 // RescaleSlope/RescaleIntercept applied. Direction columns are normalized to unit length and

@@ -1,0 +1,31 @@
+#include "drivers/volume_io.hpp"
+
+#include <filesystem>
+#include <system_error>
+
+#include "drivers/volume_common.hpp"
+
+namespace carmd {
+
+VolumeError::VolumeError(const std::string& file, const std::string& field, const std::string& why)
+    : std::runtime_error(file + ": " + field + ": " + why), file_(file), field_(field) {}
+
+Volume readVolume(const std::string& path) {
+  namespace fs = std::filesystem;
+  using namespace volume_detail;
+  std::error_code ec;
+  const fs::file_status status = fs::status(path, ec);
+  if (!fs::exists(status)) fail(path, "file", "not found");
+  if (fs::is_directory(status)) return readDicomDirectory(path);
+
+  const std::string name = lowercase(fs::path(path).filename().string());
+  if (endsWith(name, ".mha") || endsWith(name, ".mhd")) return readMetaImage(path);
+  if (endsWith(name, ".nrrd") || endsWith(name, ".nhdr")) return readNrrd(path);
+  if (endsWith(name, ".nii") || endsWith(name, ".nii.gz")) return readNifti(path);
+  if (endsWith(name, ".dcm") || hasDicomPreamble(path)) return readDicomFile(path);
+  fail(path, "extension",
+       "unknown format '" + fs::path(path).extension().string() +
+           "' (expected .mha, .mhd, .nrrd, .nhdr, .nii, .nii.gz, .dcm or a DICOM directory)");
+}
+
+}  // namespace carmd
