@@ -1,13 +1,9 @@
 #include "drivers/xa_run.hpp"
 
-// DCMTK does the DICOM work: parsing (dcmdata), JPEG baseline/extended/lossless (dcmjpeg,
-// IJG 8/12/16 bit), JPEG-LS (dcmjpls, CharLS) and RLE decoding, one frame at a time.
+// DCMTK does the DICOM work: parsing (dcmdata) here, pixel decoding (every transfer
+// syntax, one frame at a time) in drivers/dicom_pixels.
 #include <dcmtk/config/osconfig.h>  // must come before every other DCMTK header
-#include <dcmtk/dcmdata/dcfcache.h>
-#include <dcmtk/dcmdata/dcrledrg.h>
 #include <dcmtk/dcmdata/dctk.h>
-#include <dcmtk/dcmjpeg/djdecode.h>
-#include <dcmtk/dcmjpls/djdecode.h>
 
 #include <algorithm>
 #include <cmath>
@@ -17,12 +13,13 @@
 #include <filesystem>
 #include <limits>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <sstream>
 #include <string>
 #include <utility>
 #include <vector>
+
+#include "drivers/dicom_pixels.hpp"
 
 namespace carmd::drivers {
 namespace {
@@ -42,16 +39,6 @@ std::string num(double v) {
   os.precision(10);
   os << v;
   return os.str();
-}
-
-// Codecs register with dcmdata's global codec list; once per process is enough.
-void registerCodecs() {
-  static std::once_flag once;
-  std::call_once(once, [] {
-    DJDecoderRegistration::registerCodecs();    // JPEG baseline, extended, lossless (process 14)
-    DJLSDecoderRegistration::registerCodecs();  // JPEG-LS
-    DcmRLEDecoderRegistration::registerCodecs();
-  });
 }
 
 // "PositionerPrimaryAngle (0018,1510)": every message names the attribute as DICOM does.
@@ -199,47 +186,27 @@ PixelFormat pixelFormatOf(const Attributes& a, std::vector<std::string>& notes) 
   return pf;
 }
 
-// One stored word (host byte order, as DCMTK hands frames over) -> its BitsStored value.
-std::uint16_t storedValue(const PixelFormat& pf, const unsigned char* buffer, size_t n) {
-  std::uint32_t word = buffer[n];
-  if (pf.bits_allocated == 16) {
-    std::uint16_t w;
-    std::memcpy(&w, buffer + 2 * n, 2);
-    word = w;
-  }
-  const std::uint32_t mask = (1u << pf.bits_stored) - 1u;  // drops overlay bits above HighBit
-  return static_cast<std::uint16_t>((word >> (pf.high_bit + 1 - pf.bits_stored)) & mask);
-}
-
-// Decodes frame by frame (DcmElement::getUncompressedFrame) so a long run is never
-// decompressed in one piece; values are the stored ones, no modality or VOI LUT.
+// Frame by frame through drivers/dicom_pixels: the stored values (BitsStored bits),
+// MONOCHROME1 inverted to MONOCHROME2; no modality or VOI LUT.
 std::vector<GreyImage> decodeFrames(const Attributes& a, const PixelFormat& pf) {
-  DcmElement* pixels = nullptr;
-  if (a.dataset().findAndGetElement(DCM_PixelData, pixels).bad() || !pixels)
-    fail(a.path(), label(DCM_PixelData) + " missing");
+  if (!a.dataset().tagExists(DCM_PixelData)) fail(a.path(), label(DCM_PixelData) + " missing");
+  const DicomPixels pixels(static_cast<DcmDataset&>(a.dataset()));
   const size_t count = static_cast<size_t>(pf.rows) * static_cast<size_t>(pf.columns);
-  const size_t bytes = count * static_cast<size_t>(pf.bits_allocated / 8);
-  std::vector<unsigned char> buffer((bytes + 1) & ~size_t{1});  // DCMTK wants an even size
   const int bits = std::max(8, pf.bits_stored);
-  const std::uint16_t top = static_cast<std::uint16_t>((1u << pf.bits_stored) - 1u);
 
   std::vector<GreyImage> frames;
   frames.reserve(static_cast<size_t>(pf.frames));
-  DcmFileCache cache;
-  Uint32 start_fragment = 0;  // 0 = unknown: DCMTK finds each frame's first fragment
   for (long k = 0; k < pf.frames; ++k) {
-    OFString color_model;
-    const OFCondition status =
-        pixels->getUncompressedFrame(&a.dataset(), static_cast<Uint32>(k), start_fragment, buffer.data(),
-                                     static_cast<Uint32>(buffer.size()), color_model, &cache);
-    if (status.bad())
+    std::vector<std::int32_t> values;
+    try {
+      values = pixels.stored(static_cast<unsigned long>(k), true);
+    } catch (const DicomPixelError& e) {
       fail(a.path(),
-           "cannot decode frame " + std::to_string(k + 1) + " of " + std::to_string(pf.frames) + ": " + status.text());
-    GreyImage image(pf.columns, pf.rows, bits);
-    for (size_t n = 0; n < count; ++n) {
-      const std::uint16_t v = storedValue(pf, buffer.data(), n);
-      image.pixels[n] = pf.monochrome1 ? static_cast<std::uint16_t>(top - v) : v;
+           "cannot decode frame " + std::to_string(k + 1) + " of " + std::to_string(pf.frames) + ": " + e.what());
     }
+    if (values.size() != count) fail(a.path(), "frame " + std::to_string(k + 1) + ": not Rows x Columns pixels");
+    GreyImage image(pf.columns, pf.rows, bits);
+    for (size_t n = 0; n < count; ++n) image.pixels[n] = static_cast<std::uint16_t>(values[n]);
     frames.push_back(std::move(image));
   }
   return frames;
@@ -602,7 +569,6 @@ struct Opened {
 };
 
 Opened open(const std::string& path) {
-  registerCodecs();
   auto file = loadFile(path);
   Attributes a(path, *file->getDataset());
   Opened o{std::move(file), a, {}, {}};

@@ -267,6 +267,33 @@ TEST(XaJpegLossless, FramesDecodeButGeometryIsRefused) {
   EXPECT_EQ(run.spacing_source, "unknown");
 }
 
+// MONOCHROME1 (bright = more attenuation) is turned into MONOCHROME2: the same stored
+// values, inverted within BitsStored. The copy keeps IM8's JPEG lossless pixel data.
+TEST(XaMonochrome1, FramesAreInvertedWithinBitsStored) {
+  const std::string source = phantom("IM8");
+  SKIP_UNLESS_PRESENT(source);
+  TempDir tmp;
+  const std::string file = editedCopy(tmp, source, "mono1.dcm", [](DcmDataset& ds) {
+    ds.putAndInsertString(DCM_PhotometricInterpretation, "MONOCHROME1");
+  });
+  DcmFileFormat ff;
+  ASSERT_TRUE(ff.loadFile(source.c_str()).good());
+  Uint16 bits_stored = 0;
+  ASSERT_TRUE(ff.getDataset()->findAndGetUint16(DCM_BitsStored, bits_stored).good());
+  const int top = (1 << bits_stored) - 1;
+  const XaRun original = readXaFramesOnly(source);
+  const XaRun inverted = readXaFramesOnly(file);
+  ASSERT_EQ(inverted.frames.size(), original.frames.size());
+  for (size_t k = 0; k < original.frames.size(); ++k) {
+    const GreyImage& a = original.frames[k];
+    const GreyImage& b = inverted.frames[k];
+    ASSERT_EQ(b.bits, a.bits);
+    ASSERT_EQ(b.pixels.size(), a.pixels.size());
+    for (size_t n = 0; n < a.pixels.size(); ++n)
+      ASSERT_EQ(int{b.pixels[n]}, top - a.pixels[n]) << "frame " << k << " pixel " << n;
+  }
+}
+
 // ---------------------------------------------------------------------------------
 // Bad input
 
