@@ -2,6 +2,8 @@ add_library(carmd_registration
   registration.cpp
   vessel_model_io.cpp
   vtk_centerlines.cpp
+  vtk_legacy_reader.cpp
+  vtk_xml_reader.cpp
   vessel_features.cpp
   refine.cpp
   global_search.cpp
