@@ -322,6 +322,19 @@ void readSamples(ByteSource& src, const std::string& file, Scalar type, bool big
 // ---------------------------------------------------------------------------------
 // Text headers: "key = value" (MetaImage) and "field: value" (NRRD), line by line.
 
+const std::string* findField(const HeaderFields& fields, std::initializer_list<const char*> names) {
+  for (const char* n : names) {
+    if (auto it = fields.find(n); it != fields.end()) return &it->second;
+  }
+  return nullptr;
+}
+
+const std::string& requireField(const HeaderFields& fields, const std::string& file, const char* name) {
+  const std::string* v = findField(fields, {name});
+  if (!v) fail(file, name, "missing");
+  return *v;
+}
+
 std::ifstream openBinary(const std::string& file) {
   std::ifstream in(file, std::ios::binary);
   if (!in) fail(file, "file", "cannot open");

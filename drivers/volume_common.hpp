@@ -6,7 +6,9 @@
 #include <Eigen/Core>
 #include <cstddef>
 #include <fstream>
+#include <initializer_list>
 #include <istream>
+#include <map>
 #include <memory>
 #include <optional>
 #include <string>
@@ -60,6 +62,13 @@ std::vector<double> parseNumbers(const std::string& file, const std::string& fie
 Vector3d parseVector3(const std::string& file, const std::string& field, std::string_view text);
 long long parseInteger(const std::string& file, const std::string& field, std::string_view token);
 Vector3i parseDims(const std::string& file, const std::string& field, std::string_view text);
+
+// A parsed text header: field name -> value (MetaImage keys, NRRD fields).
+using HeaderFields = std::map<std::string, std::string>;
+// The value of the first of `names` the header has (aliases), or nullptr.
+const std::string* findField(const HeaderFields& fields, std::initializer_list<const char*> names);
+// The value of `name`, else "<file>: <name>: missing".
+const std::string& requireField(const HeaderFields& fields, const std::string& file, const char* name);
 
 std::ifstream openBinary(const std::string& file);
 // One '\n'-terminated line without its "\r\n"; nullopt at end of file.

@@ -24,7 +24,7 @@ bool parseBool(const std::string& file, const std::string& field, std::string_vi
 // header line and, when LOCAL, the voxels follow it.
 
 struct MetaHeader {
-  std::map<std::string, std::string> keys;
+  HeaderFields keys;
   std::streamoff data_offset = 0;  // where LOCAL data starts
 };
 
@@ -47,19 +47,6 @@ MetaHeader readMetaHeader(std::istream& in, const std::string& file) {
   fail(file, "ElementDataFile", "missing (it must end the header)");
 }
 
-const std::string* findKey(const MetaHeader& h, std::initializer_list<const char*> names) {
-  for (const char* n : names) {
-    if (auto it = h.keys.find(n); it != h.keys.end()) return &it->second;
-  }
-  return nullptr;
-}
-
-const std::string& requireKey(const MetaHeader& h, const std::string& file, const char* name) {
-  const std::string* v = findKey(h, {name});
-  if (!v) fail(file, name, "missing");
-  return *v;
-}
-
 Scalar metaElementType(const std::string& file, const std::string& type) {
   static const std::map<std::string, Scalar> kTypes = {
       {"MET_UCHAR", Scalar::U8}, {"MET_CHAR", Scalar::I8}, {"MET_USHORT", Scalar::U16}, {"MET_SHORT", Scalar::I16},
@@ -77,7 +64,7 @@ Scalar metaElementType(const std::string& file, const std::string& type) {
 // MetaImageIO sets axis i's direction from transformMatrix[3 i .. 3 i + 2], and writes it back
 // the same way): consecutive triples are the direction matrix's columns.
 Matrix3d metaDirection(const MetaHeader& h, const std::string& file) {
-  const std::string* text = findKey(h, {"TransformMatrix", "Rotation", "Orientation"});
+  const std::string* text = findField(h.keys, {"TransformMatrix", "Rotation", "Orientation"});
   if (!text) return Matrix3d::Identity();
   const std::vector<double> m = parseNumbers(file, "TransformMatrix", *text, 9);
   Matrix3d d;
@@ -87,23 +74,23 @@ Matrix3d metaDirection(const MetaHeader& h, const std::string& file) {
 }
 
 Volume metaGeometry(const MetaHeader& h, const std::string& file) {
-  const std::string& ndims = requireKey(h, file, "NDims");
+  const std::string& ndims = requireField(h.keys, file, "NDims");
   if (parseInteger(file, "NDims", std::string(trim(ndims))) != 3)
     fail(file, "NDims", ndims + " not supported (must be 3)");
-  const Vector3i dims = parseDims(file, "DimSize", requireKey(h, file, "DimSize"));
-  const std::string* spacing = findKey(h, {"ElementSpacing", "ElementSize"});
-  const std::string* offset = findKey(h, {"Offset", "Origin", "Position"});
+  const Vector3i dims = parseDims(file, "DimSize", requireField(h.keys, file, "DimSize"));
+  const std::string* spacing = findField(h.keys, {"ElementSpacing", "ElementSize"});
+  const std::string* offset = findField(h.keys, {"Offset", "Origin", "Position"});
   return makeVolume(file, {"DimSize", "ElementSpacing", "Offset", "TransformMatrix"}, dims,
                     spacing ? parseVector3(file, "ElementSpacing", *spacing) : Vector3d::Ones(),
                     offset ? parseVector3(file, "Offset", *offset) : Vector3d::Zero(), metaDirection(h, file));
 }
 
 void checkMetaLayout(const MetaHeader& h, const std::string& file) {
-  if (const std::string* t = findKey(h, {"ObjectType"}); t && *t != "Image")
+  if (const std::string* t = findField(h.keys, {"ObjectType"}); t && *t != "Image")
     fail(file, "ObjectType", "'" + *t + "' is not Image");
-  if (const std::string* b = findKey(h, {"BinaryData"}); b && !parseBool(file, "BinaryData", *b))
+  if (const std::string* b = findField(h.keys, {"BinaryData"}); b && !parseBool(file, "BinaryData", *b))
     fail(file, "BinaryData", "ASCII voxel data not supported");
-  if (const std::string* c = findKey(h, {"ElementNumberOfChannels"}); c && trim(*c) != "1")
+  if (const std::string* c = findField(h.keys, {"ElementNumberOfChannels"}); c && trim(*c) != "1")
     fail(file, "ElementNumberOfChannels", *c + " not supported (must be 1)");
 }
 
@@ -117,12 +104,12 @@ struct MetaEncoding {
 
 MetaEncoding metaEncoding(const MetaHeader& h, const std::string& file) {
   MetaEncoding e;
-  e.type = metaElementType(file, requireKey(h, file, "ElementType"));
-  if (const std::string* msb = findKey(h, {"BinaryDataByteOrderMSB", "ElementByteOrderMSB"}))
+  e.type = metaElementType(file, requireField(h.keys, file, "ElementType"));
+  if (const std::string* msb = findField(h.keys, {"BinaryDataByteOrderMSB", "ElementByteOrderMSB"}))
     e.big_endian = parseBool(file, "BinaryDataByteOrderMSB", *msb);
-  if (const std::string* compressed = findKey(h, {"CompressedData"}))
+  if (const std::string* compressed = findField(h.keys, {"CompressedData"}))
     e.compressed = parseBool(file, "CompressedData", *compressed);
-  if (const std::string* size = findKey(h, {"CompressedDataSize"})) {
+  if (const std::string* size = findField(h.keys, {"CompressedDataSize"})) {
     const long long n = parseInteger(file, "CompressedDataSize", std::string(trim(*size)));
     if (n < 0) fail(file, "CompressedDataSize", "must be >= 0");
     e.compressed_size = static_cast<size_t>(n);
@@ -139,7 +126,7 @@ void openMetaDataFile(const MetaHeader& h, const std::string& file, const MetaEn
   const std::string data_path = besideHeader(file, name);
   detached.open(data_path, std::ios::binary);
   if (!detached) fail(file, "ElementDataFile", "cannot open '" + data_path + "'");
-  const std::string* skip = findKey(h, {"HeaderSize"});
+  const std::string* skip = findField(h.keys, {"HeaderSize"});
   const long long n = skip ? parseInteger(file, "HeaderSize", std::string(trim(*skip))) : 0;
   if (n >= 0) {
     detached.seekg(n);

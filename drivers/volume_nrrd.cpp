@@ -29,7 +29,7 @@ void skipBytes(ByteSource& src, const std::string& file, const std::string& fiel
 // a blank line before attached data; "key:=value" pairs and "#" comments are skipped.
 
 struct NrrdHeader {
-  std::map<std::string, std::string> fields;
+  HeaderFields fields;
   std::streamoff data_offset = 0;
 };
 
@@ -49,19 +49,6 @@ NrrdHeader readNrrdHeader(std::istream& in, const std::string& file) {
   }
   h.data_offset = in.tellg();
   return h;
-}
-
-const std::string* findField(const NrrdHeader& h, std::initializer_list<const char*> names) {
-  for (const char* n : names) {
-    if (auto it = h.fields.find(n); it != h.fields.end()) return &it->second;
-  }
-  return nullptr;
-}
-
-const std::string& requireField(const NrrdHeader& h, const std::string& file, const char* name) {
-  const std::string* v = findField(h, {name});
-  if (!v) fail(file, name, "missing");
-  return *v;
 }
 
 Scalar nrrdType(const std::string& file, const std::string& type) {
@@ -141,30 +128,30 @@ Vector3d nrrdSpaceToLps(const std::string& file, const std::string& space) {
 }
 
 Volume nrrdGeometry(const NrrdHeader& h, const std::string& file) {
-  const std::string& dimension = requireField(h, file, "dimension");
+  const std::string& dimension = requireField(h.fields, file, "dimension");
   if (parseInteger(file, "dimension", dimension) != 3)
     fail(file, "dimension", dimension + " not supported (must be 3)");
-  const Vector3i dims = parseDims(file, "sizes", requireField(h, file, "sizes"));
-  const std::string* space = findField(h, {"space"});
+  const Vector3i dims = parseDims(file, "sizes", requireField(h.fields, file, "sizes"));
+  const std::string* space = findField(h.fields, {"space"});
   if (!space) {
     // No patient frame: axis-aligned, spacings only, placed at the LPS origin.
-    if (findField(h, {"space dimension"}))
+    if (findField(h.fields, {"space dimension"}))
       fail(file, "space dimension", "unnamed spaces not supported (use 'space: left-posterior-superior')");
-    const std::string* spacings = findField(h, {"spacings"});
+    const std::string* spacings = findField(h.fields, {"spacings"});
     return makeVolume(file, {"sizes", "spacings", "space origin", "space directions"}, dims,
                       spacings ? parseVector3(file, "spacings", *spacings) : Vector3d::Ones(), Vector3d::Zero(),
                       Matrix3d::Identity());
   }
   const Eigen::DiagonalMatrix<double, 3> to_lps(nrrdSpaceToLps(file, *space));
-  const Matrix3d axes = to_lps * parseSpaceDirections(file, requireField(h, file, "space directions"));
-  const std::string* origin = findField(h, {"space origin"});
+  const Matrix3d axes = to_lps * parseSpaceDirections(file, requireField(h.fields, file, "space directions"));
+  const std::string* origin = findField(h.fields, {"space origin"});
   const Vector3d origin_lps = origin ? Vector3d(to_lps * parseSpaceOrigin(file, *origin)) : Vector3d::Zero();
   return makeVolume(file, {"sizes", "space directions", "space origin", "space directions"}, dims, columnNorms(axes),
                     origin_lps, axes);
 }
 
 bool nrrdBigEndian(const NrrdHeader& h, const std::string& file, Scalar type) {
-  const std::string* endian = findField(h, {"endian"});
+  const std::string* endian = findField(h.fields, {"endian"});
   if (!endian) {
     if (scalarSize(type) > 1) fail(file, "endian", "missing (required for multi-byte types)");
     return false;
@@ -176,9 +163,9 @@ bool nrrdBigEndian(const NrrdHeader& h, const std::string& file, Scalar type) {
 
 // "byte skip": bytes before the voxels in the (decoded) data; -1: raw voxels end the file.
 long long nrrdByteSkip(const NrrdHeader& h, const std::string& file, bool gzip) {
-  if (const std::string* ls = findField(h, {"line skip", "lineskip"}); ls && trim(*ls) != "0")
+  if (const std::string* ls = findField(h.fields, {"line skip", "lineskip"}); ls && trim(*ls) != "0")
     fail(file, "line skip", "not supported");
-  const std::string* bs = findField(h, {"byte skip", "byteskip"});
+  const std::string* bs = findField(h.fields, {"byte skip", "byteskip"});
   if (!bs) return 0;
   const long long skip = parseInteger(file, "byte skip", *bs);
   if (skip < -1 || (skip == -1 && gzip)) fail(file, "byte skip", *bs + " not supported");
@@ -188,7 +175,7 @@ long long nrrdByteSkip(const NrrdHeader& h, const std::string& file, bool gzip) 
 // The stream holding the voxels: after the header, or the detached "data file" beside it.
 std::istream& nrrdDataStream(const NrrdHeader& h, const std::string& file, std::ifstream& header_in,
                              std::ifstream& detached) {
-  const std::string* data_file = findField(h, {"data file", "datafile"});
+  const std::string* data_file = findField(h.fields, {"data file", "datafile"});
   if (!data_file) {
     header_in.seekg(h.data_offset);
     return header_in;
@@ -206,8 +193,8 @@ std::istream& nrrdDataStream(const NrrdHeader& h, const std::string& file, std::
 Volume readNrrd(const std::string& file) {
   std::ifstream header_in = openBinary(file);
   const NrrdHeader h = readNrrdHeader(header_in, file);
-  const Scalar type = nrrdType(file, requireField(h, file, "type"));
-  const std::string& encoding = requireField(h, file, "encoding");
+  const Scalar type = nrrdType(file, requireField(h.fields, file, "type"));
+  const std::string& encoding = requireField(h.fields, file, "encoding");
   const bool gzip = encoding == "gzip" || encoding == "gz";
   if (!gzip && encoding != "raw") fail(file, "encoding", "'" + encoding + "' not supported (raw, gzip)");
   const bool big_endian = nrrdBigEndian(h, file, type);

@@ -6,6 +6,7 @@
 #include <dcmtk/dcmjpeg/djencode.h>
 #include <dcmtk/dcmjpls/djencode.h>
 #include <gtest/gtest.h>
+#include <nifti/nifti2.h>  // the NIfTI-2 header layout, for writing one
 #include <unistd.h>
 #include <zlib.h>
 
@@ -511,6 +512,46 @@ TEST_F(VolumeIo, NiftiGzRasSformWithScaling) {
   for (const Vector3d& ijk : {Vector3d(0, 0, 0), Vector3d(3, 0, 0), Vector3d(0, 2, 0), Vector3d(3, 2, 1)})
     expectNear(v.voxelToPatient(ijk), Vector3d(-50 + 0.9 * ijk.y(), 60 - 0.8 * ijk.x(), 70 + 1.5 * ijk.z()), 1e-5,
                "voxelToPatient");
+}
+
+// NIfTI-2 (540-byte header, 64-bit dims, double transforms), written from nifti2.h's struct:
+// the same sform, scaling and RAS+ -> LPS as NIfTI-1.
+TEST_F(VolumeIo, Nifti2SformWithScaling) {
+  nifti_2_header h{};
+  h.sizeof_hdr = 540;
+  std::memcpy(h.magic, "n+2\0\r\n\032\n", 8);
+  h.datatype = 4;  // int16
+  h.bitpix = 16;
+  const std::int64_t dim[8] = {3, 4, 3, 2, 1, 1, 1, 1};
+  std::copy(dim, dim + 8, h.dim);
+  const double pixdim[8] = {1, 0.8, 0.9, 1.5, 1, 0, 0, 0};
+  std::copy(pixdim, pixdim + 8, h.pixdim);
+  h.vox_offset = 544;
+  h.scl_slope = 2.0;
+  h.scl_inter = -100.0;
+  h.sform_code = 1;
+  const double srow[3][4] = {{0, -0.9, 0, 50}, {0.8, 0, 0, -60}, {0, 0, 1.5, 70}};
+  std::copy(srow[0], srow[0] + 4, h.srow_x);
+  std::copy(srow[1], srow[1] + 4, h.srow_y);
+  std::copy(srow[2], srow[2] + 4, h.srow_z);
+  static_assert(sizeof(h) == 540);
+  const Vector3i dims(4, 3, 2);
+  std::string bytes(reinterpret_cast<const char*>(&h), sizeof h);
+  bytes += std::string(4, '\0');  // no extensions
+  writeGzip(path("two.nii.gz"), bytes + bytesOf(rampValues<std::int16_t>(dims, -20)));
+
+  const Volume v = readVolume(path("two.nii.gz"));
+  EXPECT_EQ(v.dims, dims);
+  expectRamp(v, 2.0f, -140.0f);
+  expectNear(v.spacing, Vector3d(0.8, 0.9, 1.5), 1e-12, "spacing");
+  for (const Vector3d& ijk : {Vector3d(0, 0, 0), Vector3d(3, 0, 0), Vector3d(0, 2, 0), Vector3d(3, 2, 1)})
+    expectNear(v.voxelToPatient(ijk), Vector3d(-50 + 0.9 * ijk.y(), 60 - 0.8 * ijk.x(), 70 + 1.5 * ijk.z()), 1e-9,
+               "voxelToPatient");
+
+  h.vox_offset = 348;  // inside the 540-byte header
+  bytes.replace(0, sizeof h, reinterpret_cast<const char*>(&h), sizeof h);
+  writeFile(path("bad.nii"), bytes + bytesOf(rampValues<std::int16_t>(dims, -20)));
+  expectVolumeError(path("bad.nii"), "vox_offset", "must be >= 540");
 }
 
 TEST_F(VolumeIo, NiftiQformQuaternionWithNegativeQfac) {
