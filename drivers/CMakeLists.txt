@@ -16,7 +16,8 @@ add_library(carmd_drivers
   v4l2_capture.cpp
   v4l2_output.cpp
 )
-# hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers.
+# hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers;
+# zlib computes the angulation protocol's CRC-32.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
-                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS})
+                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ZLIB::ZLIB ${OpenCV_LIBS})
 

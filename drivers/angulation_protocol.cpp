@@ -1,26 +1,16 @@
 #include "drivers/angulation_protocol.hpp"
 
-#include <array>
 #include <bit>
 #include <cmath>
 #include <sstream>
 #include <stdexcept>
 
+#include <zlib.h>
+
 namespace carmd::drivers {
 namespace {
 
 using namespace angulation_wire;
-
-constexpr std::array<std::uint32_t, 256> makeCrcTable() {
-  std::array<std::uint32_t, 256> table{};
-  for (std::uint32_t i = 0; i < 256; ++i) {
-    std::uint32_t c = i;
-    for (int k = 0; k < 8; ++k) c = (c & 1u) ? (c >> 1) ^ 0xEDB88320u : c >> 1;
-    table[i] = c;
-  }
-  return table;
-}
-constexpr std::array<std::uint32_t, 256> kCrcTable = makeCrcTable();
 
 // Little-endian field access, independent of the host's byte order.
 class Writer {
@@ -63,10 +53,9 @@ std::string range(double lo, double hi) {
 
 }  // namespace
 
+// zlib's crc32 is CRC-32/ISO-HDLC (reflected 0x04C11DB7, init and xorout 0xFFFFFFFF).
 std::uint32_t crc32IsoHdlc(std::span<const std::uint8_t> bytes) {
-  std::uint32_t crc = 0xFFFFFFFFu;
-  for (std::uint8_t b : bytes) crc = kCrcTable[(crc ^ b) & 0xFFu] ^ (crc >> 8);
-  return crc ^ 0xFFFFFFFFu;
+  return static_cast<std::uint32_t>(crc32_z(0L, bytes.data(), bytes.size()));
 }
 
 std::vector<std::uint8_t> encodeFrame(std::uint8_t message_type, std::span<const std::uint8_t> payload,
