@@ -9,6 +9,7 @@
 #include <cerrno>
 #include <cmath>
 #include <opencv2/core/mat.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "drivers/v4l2_capture.hpp"
 
@@ -67,10 +68,32 @@ std::string_view toString(OutputState state) {
 
 namespace {
 
-// BT.601 in integers (weights sum to 256): the luma a grey output must show.
-std::uint8_t luma(int b, int g, int r) { return static_cast<std::uint8_t>((29 * b + 150 * g + 77 * r + 128) >> 8); }
-
 std::uint8_t clampByte(int v) { return static_cast<std::uint8_t>(std::clamp(v, 0, 255)); }
+
+// YUYV (Y0 U Y1 V per pixel pair) from each pixel's luma and, for colour input, the
+// BGR pixels: full-range BT.601 chroma of the pair's mean colour. OpenCV has no
+// BGR->YUYV, so only the packing is written here; the luma is cv::cvtColor's.
+void packYuyv(const cv::Mat& luma, const cv::Mat* bgr, std::uint8_t* out, std::size_t out_row) {
+  for (int r = 0; r < luma.rows; ++r) {
+    const std::uint8_t* y = luma.ptr<std::uint8_t>(r);
+    std::uint8_t* dst = out + out_row * static_cast<std::size_t>(r);
+    for (int c = 0; c < luma.cols; c += 2) {
+      int u = 128, v = 128;  // grey input: chroma neutral
+      if (bgr) {
+        const std::uint8_t* p0 = bgr->ptr<std::uint8_t>(r) + 3 * c;
+        const std::uint8_t* p1 = p0 + 3;
+        const int b = (p0[0] + p1[0] + 1) / 2, red = (p0[2] + p1[2] + 1) / 2;
+        const int mean_y = (y[c] + y[c + 1] + 1) / 2;
+        u = 128 + static_cast<int>(std::lround((b - mean_y) * 0.564));
+        v = 128 + static_cast<int>(std::lround((red - mean_y) * 0.713));
+      }
+      dst[2 * c] = y[c];
+      dst[2 * c + 1] = clampByte(u);
+      dst[2 * c + 2] = y[c + 1];
+      dst[2 * c + 3] = clampByte(v);
+    }
+  }
+}
 
 }  // namespace
 
@@ -82,58 +105,29 @@ std::vector<std::uint8_t> convertForOutput(OutputPixelFormat format, const std::
   if (format == OutputPixelFormat::Yuyv && width % 2 != 0) return {};  // YUYV pairs pixels
   const std::size_t out_row = static_cast<std::size_t>(width) * bytesPerPixel(format);
   std::vector<std::uint8_t> out(out_row * height);
-  for (int r = 0; r < height; ++r) {
-    const std::uint8_t* src = pixels + stride * static_cast<std::size_t>(r);
-    std::uint8_t* dst = out.data() + out_row * static_cast<std::size_t>(r);
-    if (channels == 1) {
-      switch (format) {
-        case OutputPixelFormat::Grey:
-          std::copy(src, src + width, dst);
-          break;
-        case OutputPixelFormat::Yuyv:  // grey: chroma neutral
-          for (int c = 0; c < width; ++c) {
-            dst[2 * c] = src[c];
-            dst[2 * c + 1] = 128;
-          }
-          break;
-        default:
-          for (int c = 0; c < width; ++c) dst[3 * c] = dst[3 * c + 1] = dst[3 * c + 2] = src[c];
-          break;
-      }
-      continue;
-    }
-    switch (format) {
-      case OutputPixelFormat::Grey:
-        for (int c = 0; c < width; ++c) dst[c] = luma(src[3 * c], src[3 * c + 1], src[3 * c + 2]);
-        break;
-      case OutputPixelFormat::Bgr24:
-        std::copy(src, src + 3 * width, dst);
-        break;
-      case OutputPixelFormat::Rgb24:
-        for (int c = 0; c < width; ++c) {
-          dst[3 * c] = src[3 * c + 2];
-          dst[3 * c + 1] = src[3 * c + 1];
-          dst[3 * c + 2] = src[3 * c];
-        }
-        break;
-      case OutputPixelFormat::Yuyv:
-        // Full-range BT.601; chroma is the mean of the pair's two pixels.
-        for (int c = 0; c < width; c += 2) {
-          const std::uint8_t* p0 = src + 3 * c;
-          const std::uint8_t* p1 = p0 + 3;
-          const int y0 = luma(p0[0], p0[1], p0[2]);
-          const int y1 = luma(p1[0], p1[1], p1[2]);
-          const int b = (p0[0] + p1[0] + 1) / 2, red = (p0[2] + p1[2] + 1) / 2;
-          const int y = (y0 + y1 + 1) / 2;
-          const int u = 128 + static_cast<int>(std::lround((b - y) * 0.564));
-          const int v = 128 + static_cast<int>(std::lround((red - y) * 0.713));
-          dst[2 * c] = static_cast<std::uint8_t>(y0);
-          dst[2 * c + 1] = clampByte(u);
-          dst[2 * c + 2] = static_cast<std::uint8_t>(y1);
-          dst[2 * c + 3] = clampByte(v);
-        }
-        break;
-    }
+  // Headers over the caller's pixels and over `out`: OpenCV writes the result in place
+  // (a destination of the right size and type is never reallocated).
+  const cv::Mat in(height, width, channels == 1 ? CV_8UC1 : CV_8UC3, const_cast<std::uint8_t*>(pixels), stride);
+  if (format == OutputPixelFormat::Yuyv) {
+    cv::Mat luma;
+    if (channels == 3)
+      cv::cvtColor(in, luma, cv::COLOR_BGR2GRAY);  // BT.601 luma
+    else
+      luma = in;
+    packYuyv(luma, channels == 3 ? &in : nullptr, out.data(), out_row);
+    return out;
+  }
+  cv::Mat dst(height, width, format == OutputPixelFormat::Grey ? CV_8UC1 : CV_8UC3, out.data(), out_row);
+  if (channels == 1 && format == OutputPixelFormat::Grey) {
+    in.copyTo(dst);
+  } else if (channels == 1) {
+    cv::cvtColor(in, dst, cv::COLOR_GRAY2BGR);  // the same grey in all three channels: RGB = BGR
+  } else if (format == OutputPixelFormat::Grey) {
+    cv::cvtColor(in, dst, cv::COLOR_BGR2GRAY);  // BT.601 luma
+  } else if (format == OutputPixelFormat::Rgb24) {
+    cv::cvtColor(in, dst, cv::COLOR_BGR2RGB);
+  } else {
+    in.copyTo(dst);
   }
   return out;
 }
