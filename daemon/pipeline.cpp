@@ -12,6 +12,7 @@
 #include "core/mailbox.hpp"
 #include "core/pacer.hpp"
 #include "core/source.hpp"
+#include "core/stats.hpp"
 #include "daemon/compositor.hpp"
 #include "daemon/json_eigen.hpp"
 #include "daemon/recorder.hpp"
@@ -68,15 +69,6 @@ Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) 
   T.topLeftCorner<3, 3>() = R;
   T.topRightCorner<3, 1>() = centroid - R * centroid + c.registration.sim_error_mm;
   return T;
-}
-
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const double pos = q * static_cast<double>(v.size() - 1);
-  const size_t lo = static_cast<size_t>(pos);
-  const size_t hi = std::min(lo + 1, v.size() - 1);
-  return v[lo] + (v[hi] - v[lo]) * (pos - static_cast<double>(lo));
 }
 
 }  // namespace

@@ -3,6 +3,9 @@
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
+#include <utility>
+
+#include "core/stats.hpp"
 
 namespace carmd {
 namespace {
@@ -66,7 +69,7 @@ void accumulateScale(const cv::Mat& img, double sigma, double beta, Vesselness& 
 }
 
 // A high percentile inside the shutter: robust to a few noisy peaks.
-float percentile(const cv::Mat& value, const cv::Mat& inside, double q) {
+float percentileInside(const cv::Mat& value, const cv::Mat& inside, double q) {
   std::vector<float> vals;
   vals.reserve(static_cast<size_t>(cv::countNonZero(inside)));
   for (int r = 0; r < value.rows; ++r) {
@@ -75,10 +78,7 @@ float percentile(const cv::Mat& value, const cv::Mat& inside, double q) {
     for (int c = 0; c < value.cols; ++c)
       if (m[c]) vals.push_back(v[c]);
   }
-  if (vals.empty()) return 0.0f;
-  const auto nth = vals.begin() + static_cast<std::ptrdiff_t>(q * static_cast<double>(vals.size() - 1));
-  std::nth_element(vals.begin(), nth, vals.end());
-  return *nth;
+  return percentile(std::move(vals), q, PercentileRank::Floor);
 }
 
 // The part of the frame the X-rays reach: non-zero pixels, less the dark regions
@@ -89,8 +89,7 @@ cv::Mat exposedFieldOf(const cv::Mat& img, double dark_fraction) {
   cv::Mat blurred;
   cv::GaussianBlur(img, blurred, {0, 0}, 3.0, 3.0, cv::BORDER_REPLICATE);
   std::vector<float> vals(blurred.begin<float>(), blurred.end<float>());
-  std::nth_element(vals.begin(), vals.begin() + static_cast<std::ptrdiff_t>(vals.size() / 2), vals.end());
-  const float median = vals[vals.size() / 2];
+  const float median = percentile(std::move(vals), 0.5, PercentileRank::Nearest);  // the upper median
   cv::Mat dark = blurred < static_cast<float>(dark_fraction) * median;
   cv::Mat labels;
   const int n = cv::connectedComponents(dark, labels, 8, CV_32S);
@@ -180,7 +179,7 @@ FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& para
   for (double sigma : params.sigmas_px) accumulateScale(img, sigma, params.blobness_beta, ves);
 
   maps.field_mask = inside;
-  const float top = percentile(ves.value, inside, 0.999);
+  const float top = percentileInside(ves.value, inside, 0.999);
   const float threshold = std::max(static_cast<float>(params.min_vesselness), static_cast<float>(params.threshold_frac) * top);
   maps.vessel_mask = centreline(ves, inside, threshold);
   dropShortFragments(maps.vessel_mask, params.min_centreline_px);
