@@ -5,15 +5,16 @@
 #include <stdexcept>
 #include <string>
 
+#include "core/error.hpp"
 #include "core/time.hpp"
 
 namespace carmd {
 
 // Thrown for geometry that cannot exist (SID <= SOD, NaN angle, zero spacing...);
 // the message names the offending field and value.
-class GeometryError : public std::invalid_argument {
+class GeometryError : public InputError {
  public:
-  using std::invalid_argument::invalid_argument;
+  explicit GeometryError(const std::string& what) : InputError(what, "geometry") {}
 };
 
 // What the C-arm interface reports (DICOM PS3.3 C.8.7.5.1.2 angle conventions).

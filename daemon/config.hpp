@@ -9,15 +9,16 @@
 #include <utility>
 #include <vector>
 
+#include "core/error.hpp"
 #include "core/geometry.hpp"
 #include "core/mirror_controller.hpp"
 
 namespace carmd {
 
 // Bad configuration: the message names the file, line and key.
-class ConfigError : public std::runtime_error {
+class ConfigError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit ConfigError(const std::string& what) : InputError(what, "config") {}
 };
 
 enum class Pacing { RealTime, Step };

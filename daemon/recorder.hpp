@@ -13,18 +13,20 @@
 #include <string>
 #include <thread>
 
+#include "core/error.hpp"
+
 namespace carmd {
 
 // The recording directory was refused (already holds a run, cannot be created): bad input.
-class RecorderRefused : public std::runtime_error {
+class RecorderRefused : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit RecorderRefused(const std::string& what) : InputError(what, "record") {}
 };
 
 // Writing the recording failed mid-run (disk full, I/O error): a runtime failure.
-class RecorderError : public std::runtime_error {
+class RecorderError : public RuntimeFailure {
  public:
-  using std::runtime_error::runtime_error;
+  explicit RecorderError(const std::string& what) : RuntimeFailure(what, "record") {}
 };
 
 class Recorder {

@@ -57,8 +57,9 @@ struct LocalState {
 }  // namespace
 
 HidDescriptorError::HidDescriptorError(std::size_t offset, const std::string& problem, const std::string& source)
-    : std::runtime_error((source.empty() ? "" : source + ": ") + "HID report descriptor, byte " +
-                         std::to_string(offset) + ": " + problem),
+    : InputError((source.empty() ? "" : source + ": ") + "HID report descriptor, byte " + std::to_string(offset) +
+                     ": " + problem,
+                 "hid"),
       offset_(offset),
       problem_(problem) {}
 

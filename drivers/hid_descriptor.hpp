@@ -12,11 +12,13 @@
 #include <string>
 #include <vector>
 
+#include "core/error.hpp"
+
 namespace carmd::drivers {
 
 // A descriptor that cannot be trusted: the message names the byte offset of the item at
 // fault and what is wrong with it.
-class HidDescriptorError : public std::runtime_error {
+class HidDescriptorError : public InputError {
  public:
   // `source` (a file or device) prefixes the message where given.
   HidDescriptorError(std::size_t offset, const std::string& problem, const std::string& source = {});

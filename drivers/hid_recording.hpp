@@ -7,12 +7,14 @@
 #include <string>
 #include <vector>
 
+#include "core/error.hpp"
+
 namespace carmd::drivers {
 
 // The message names the file and the line at fault.
-class HidRecordingError : public std::runtime_error {
+class HidRecordingError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit HidRecordingError(const std::string& what) : InputError(what, "hid") {}
 };
 
 struct HidRecordedEvent {

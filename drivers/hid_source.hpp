@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "core/error.hpp"
 #include "core/mirror_controller.hpp"
 #include "core/source.hpp"
 #include "drivers/hid_descriptor.hpp"
@@ -64,9 +65,9 @@ std::optional<HidDeviceInfo> selectHidDevice(const std::vector<HidDeviceInfo>& d
 // hidapi's wide strings (product, manufacturer, errors) as ASCII: others become '?'.
 std::string narrowHidString(const wchar_t* w);
 
-class HidDeviceError : public std::runtime_error {
+class HidDeviceError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit HidDeviceError(const std::string& what) : InputError(what, "hid") {}
 };
 
 // The report descriptor of a hidraw node: HIDIOCGRDESCSIZE/HIDIOCGRDESC on the node, or

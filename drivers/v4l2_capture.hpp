@@ -14,6 +14,7 @@
 #include <string_view>
 #include <vector>
 
+#include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/source.hpp"
 #include "core/time.hpp"
@@ -21,9 +22,9 @@
 namespace carmd::drivers {
 
 // The device or its format cannot be had; the message names the device.
-class V4l2Error : public std::runtime_error {
+class V4l2Error : public RuntimeFailure {
  public:
-  using std::runtime_error::runtime_error;
+  using RuntimeFailure::RuntimeFailure;
 };
 
 // The pixel formats carmd takes from a grabber. Y10/Y12/Y16 are V4L2's

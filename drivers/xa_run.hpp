@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "core/error.hpp"
 #include "core/geometry.hpp"
 #include "core/image.hpp"
 #include "core/time.hpp"
@@ -17,9 +18,9 @@ namespace carmd::drivers {
 
 // Unreadable file, not an image, or geometry that cannot be known; the message names the
 // file and the DICOM attributes (keyword and tag) at fault.
-class XaError : public std::runtime_error {
+class XaError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit XaError(const std::string& what) : InputError(what, "xa") {}
 };
 
 // Display Shutter module (0018,1600..1622): the part of the image that holds the X-ray

@@ -5,14 +5,15 @@
 #include <stdexcept>
 #include <string>
 
+#include "core/error.hpp"
 #include "core/vessel_model.hpp"
 
 namespace carmd {
 
 // Unreadable or malformed model: the message names the file and the field.
-class ModelError : public std::runtime_error {
+class ModelError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit ModelError(const std::string& what) : InputError(what, "model") {}
 };
 
 VesselModel loadVesselModelJson(const std::string& path);

@@ -7,13 +7,15 @@
 #include <stdexcept>
 #include <string>
 
+#include "core/error.hpp"
+
 namespace carmd {
 
 // No EGL device, no usable context, a shader that does not compile: the message
 // says which, with the driver's log.
-class RenderError : public std::runtime_error {
+class RenderError : public RuntimeFailure {
  public:
-  using std::runtime_error::runtime_error;
+  explicit RenderError(const std::string& what) : RuntimeFailure(what, "render") {}
 };
 
 // The calling thread's last EGL error, as text for an error message.
