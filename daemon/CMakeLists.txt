@@ -10,13 +10,17 @@ add_library(carmd_daemon
   pipeline.cpp
   commands.cpp
   register.cpp
-  bench_register.cpp
 )
 target_include_directories(carmd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers
          spdlog::spdlog tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json ${OpenCV_LIBS})
 
+# The binary also carries the `carmd bench` subcommands (bench/, built after daemon/).
 add_executable(carmd main.cpp)
-target_link_libraries(carmd PRIVATE carmd_daemon CLI11::CLI11)
+target_link_libraries(carmd PRIVATE carmd_daemon carmd_bench CLI11::CLI11)
+
+install(TARGETS carmd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# The embedded default, as a file to start a site's --config from.
+install(FILES default_config.toml DESTINATION ${CMAKE_INSTALL_SYSCONFDIR}/carmd RENAME carmd.toml)
 

@@ -22,7 +22,6 @@
 #include "registration/vessel_model_io.hpp"
 #include "registration/vtk_centerlines.hpp"
 #include "render/cpu_overlay.hpp"
-#include "render/layer_renderer.hpp"
 #include "render/gl_raycaster.hpp"
 #include "render/volume_io.hpp"
 #include <opencv2/imgcodecs.hpp>
@@ -63,18 +62,6 @@ std::vector<std::pair<std::string, std::string>> overridesFrom(const RunFlags& f
   if (f.secondary_deg) o.emplace_back("carm.secondary_deg", literal(*f.secondary_deg));
   return o;
 }
-
-struct Stats {
-  double median, p95, p99;
-};
-
-Stats stats(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  auto at = [&](double q) { return v[static_cast<size_t>(q * static_cast<double>(v.size() - 1))]; };
-  return {at(0.5), at(0.95), at(0.99)};
-}
-
-json statsJson(const Stats& s) { return {{"median_ms", s.median}, {"p95_ms", s.p95}, {"p99_ms", s.p99}}; }
 
 }  // namespace
 
@@ -167,134 +154,6 @@ int commandConfig(const std::optional<std::string>& check_path) {
   }
   loadConfig(check_path);
   std::cout << *check_path << ": ok\n";
-  return 0;
-}
-
-int commandBenchFramePath(const BenchFlags& flags) {
-  Config config = loadConfig(std::nullopt);
-  // Same field of view at any size: scale the pixel pitch.
-  const double spacing = 0.3 * 512.0 / flags.size;
-  config.detector = Detector::centered(flags.size, flags.size, spacing);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(config), Eigen::Vector3d::Zero());
-  const Eigen::Vector3d soi = world.model.spots_of_interest.front();
-
-  Frame frame;
-  frame.image = world.fluoro->expose(makeCarmView(config.angulation, config.detector), 0);
-  const std::optional<Timed<Angulation>> angulation = Timed<Angulation>{0, config.angulation};
-
-  auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer) {
-    Config c = config;
-    c.overlay.mirror = mirror_on;
-    Compositor compositor(c, world.model, soi, world.model.spot_radii_mm.front(), renderer, false);
-    if (renderer) {  // a first layer exists before timing, as in a running daemon
-      compositor.compose(frame, angulation, {}, frame.t_capture_ns);
-      renderer->waitFor(renderer->stats().requests, std::chrono::seconds(60));
-    }
-    std::vector<double> ms;
-    for (int i = 0; i < flags.iterations + 10; ++i) {
-      frame.sequence = static_cast<std::uint64_t>(i);
-      const std::vector<MirrorInput> orbit = {{0, MirrorAction::Orbit, 1.0, 0.0}};
-      const TimeNs t0 = monotonicNowNs();
-      OutputFrame out = compositor.compose(frame, angulation, orbit, frame.t_capture_ns);
-      const TimeNs t1 = monotonicNowNs();
-      if (i >= 10) ms.push_back(static_cast<double>(t1 - t0) / kNsPerMs);  // 10 warm-up frames
-    }
-    return stats(ms);
-  };
-  // Baseline in the same process: the bare window/level conversion every frame needs.
-  std::vector<double> base_ms;
-  for (int i = 0; i < flags.iterations + 10; ++i) {
-    cv::Mat bgr;
-    const TimeNs t0 = monotonicNowNs();
-    greyToBgr(frame.image, 0, 0, bgr);
-    const TimeNs t1 = monotonicNowNs();
-    if (i >= 10) base_ms.push_back(static_cast<double>(t1 - t0) / kNsPerMs);
-  }
-  const Stats base = stats(base_ms);
-  const Stats with_mirror = timeCompose(true, nullptr);
-  const Stats without_mirror = timeCompose(false, nullptr);
-  // With the 3D layer: composite of the newest GL layer while the render thread
-  // keeps re-rendering the orbiting mirror on the same cores.
-  std::optional<Stats> with_layer;
-  std::string layer_error;
-  try {
-    LayerRenderer renderer(world.volume, 0.0, 1.0, config.egl_device);
-    with_layer = timeCompose(true, &renderer);
-  } catch (const RenderError& e) {
-    layer_error = e.what();
-  }
-  json out = {{"benchmark", "frame-path"},
-              {"size", flags.size},
-              {"iterations", flags.iterations},
-              {"compose_mirror_on", statsJson(with_mirror)},
-              {"compose_mirror_off", statsJson(without_mirror)},
-              {"baseline_window_level", statsJson(base)},
-              {"compose_gl_layer_mirror_on", with_layer ? statsJson(*with_layer) : json(layer_error)},
-              {"ratio_median_mirror_on_vs_baseline", with_mirror.median / base.median}};
-  std::cout << out.dump(2) << "\n";
-  return 0;
-}
-
-int commandBenchRender(const BenchRenderFlags& flags) {
-  const Config config = loadConfig(std::nullopt);
-  auto context = EglContext::create(config.egl_device);
-  GlRaycaster caster(*context);
-  json cases = json::array();
-  for (const int dim : flags.quick ? std::vector<int>{256} : std::vector<int>{256, 512}) {
-    // The same phantom in a 128 mm cube: 0.5 mm voxels at 256^3, 0.25 mm at 512^3.
-    sim::ScenarioParams params = scenarioParams(config);
-    const sim::VesselPhantom phantom = sim::generatePhantom(params.phantom, Eigen::Vector3d::Zero());
-    const Volume volume = sim::voxelize(phantom, 128.0 / dim, Eigen::Vector3d::Zero(), dim);
-    size_t occupied = 0;
-    for (float v : volume.data) occupied += v > 0.0f;
-    caster.setVolume(volume, 0.0, 1.0);
-    const Eigen::Vector3d soi = phantom.aneurysms.front().center;
-    for (const int size : flags.quick ? std::vector<int>{512} : std::vector<int>{512, 1024}) {
-      const CarmView view =
-          makeCarmView(config.angulation, Detector::centered(size, size, 0.3 * 512.0 / size));
-      MirrorState ms;
-      ms.distance_mm = config.mirror.distance_mm;
-      ms.half_size_mm = config.mirror.half_size_mm;
-      ms.azimuth_deg = 60;
-      const MirrorFrame mirror = MirrorController(ms).frame(view, soi);
-      for (const bool mirror_on : {false, true}) {
-        auto timeCase = [&](bool fast) {
-          Scene scene{view, {}, {}};
-          scene.settings.roi_center = soi;
-          scene.settings.empty_space_skipping = fast;
-          scene.settings.early_termination = fast;
-          scene.mirror.enabled = mirror_on;
-          scene.mirror.pose = mirror.pose;
-          caster.render(scene);  // warm-up: shader variants, brick map
-          std::vector<double> ms_list;
-          for (int i = 0; i < flags.iterations; ++i) {
-            const TimeNs t0 = monotonicNowNs();
-            caster.render(scene);
-            ms_list.push_back(static_cast<double>(monotonicNowNs() - t0) / kNsPerMs);
-          }
-          return stats(ms_list);
-        };
-        const Stats fast = timeCase(true);
-        const std::optional<Stats> brute = flags.no_brute_force ? std::nullopt : std::optional(timeCase(false));
-        cases.push_back({{"volume", dim},
-                         {"occupied_fraction", static_cast<double>(occupied) / static_cast<double>(volume.data.size())},
-                         {"image", size},
-                         {"mirror", mirror_on},
-                         {"layer", statsJson(fast)},
-                         {"brute_force", brute ? statsJson(*brute) : json(nullptr)},
-                         {"speedup_median", brute ? json(brute->median / fast.median) : json(nullptr)}});
-        spdlog::info("{}^3 at {}^2, mirror {}: {:.1f} ms (brute force {:.1f} ms)", dim, size, mirror_on ? "on" : "off",
-                     fast.median, brute ? brute->median : 0.0);
-      }
-    }
-  }
-  const json out = {{"benchmark", "render"},
-                    {"gl_renderer", context->info().gl_renderer},
-                    {"gl_version", context->info().gl_version},
-                    {"egl_platform", context->info().platform},
-                    {"iterations", flags.iterations},
-                    {"cases", cases}};
-  std::cout << out.dump(2) << "\n";
   return 0;
 }
 

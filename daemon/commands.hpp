@@ -6,12 +6,14 @@
 #include <string>
 #include <vector>
 
+#include "core/error.hpp"
+
 namespace carmd {
 
 // Bad usage that the flag parser cannot see (exit code 2).
-class UsageError : public std::runtime_error {
+class UsageError : public InputError {
  public:
-  using std::runtime_error::runtime_error;
+  using InputError::InputError;
 };
 
 struct RunFlags {
@@ -28,19 +30,6 @@ struct RunFlags {
   std::optional<double> primary_deg;
   std::optional<double> secondary_deg;
   std::vector<std::string> sets;
-};
-
-struct BenchFlags {
-  int size = 1024;
-  int iterations = 300;
-  bool json = false;
-};
-
-struct BenchRenderFlags {
-  int iterations = 5;
-  bool json = false;
-  bool quick = false;  // 256^3 at 512^2 only
-  bool no_brute_force = false;
 };
 
 struct RenderFlags {
@@ -74,8 +63,6 @@ int commandSimAngulation(const std::optional<std::string>& udp, const std::optio
                          const std::atomic<bool>& stop);
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop);
 int commandConfig(const std::optional<std::string>& check_path);
-int commandBenchFramePath(const BenchFlags& flags);
-int commandBenchRender(const BenchRenderFlags& flags);
 int commandDevices(bool json);
 int commandRender(const RenderFlags& flags);
 int commandXaInfo(const std::string& path, bool frames_only);

@@ -9,20 +9,14 @@
 #include <cstdlib>
 #include <iostream>
 
+#include "bench/bench_frame_path.hpp"
+#include "bench/bench_register.hpp"
+#include "bench/bench_render.hpp"
+#include "core/error.hpp"
 #include "daemon/commands.hpp"
-#include "daemon/bench_register.hpp"
-#include "daemon/config.hpp"
-#include "daemon/pipeline.hpp"
-#include "daemon/recorder.hpp"
 #include "daemon/register.hpp"
-#include "registration/vessel_model_io.hpp"
-#include "render/egl_context.hpp"
-#include "render/volume_io.hpp"
 #include "drivers/hid_describe.hpp"
-#include "drivers/hid_descriptor.hpp"
-#include "drivers/hid_recording.hpp"
-#include "drivers/hid_source.hpp"
-#include "drivers/xa_run.hpp"
+#include "render/volume_io.hpp"  // VolumeError, until it derives InputError
 
 namespace {
 
@@ -79,7 +73,7 @@ int main(int argc, char** argv) {
   config_cmd->add_option("--check", check_path, "Validate this TOML file and print the first problem");
 
   // carmd bench
-  BenchFlags bench;
+  BenchFramePathFlags bench;
   auto* bench_cmd = app.add_subcommand("bench", "Benchmarks (JSON on stdout)");
   bench_cmd->require_subcommand(1);
   auto* bench_frame = bench_cmd->add_subcommand("frame-path", "Per-frame composite cost (window/level + overlay + mirror)");
@@ -233,8 +227,8 @@ int main(int argc, char** argv) {
       return commandRun(run, g_stop);
     }
     if (*config_cmd) return commandConfig(check_path);
-    if (*bench_frame) return commandBenchFramePath(bench);
-    if (*bench_render_cmd) return commandBenchRender(bench_render);
+    if (*bench_frame) return benchFramePath(bench);
+    if (*bench_render_cmd) return benchRender(bench_render);
     if (*bench_reg_cmd) {
       const nlohmann::json report = benchRegister(bench_reg);
       if (!bench_reg_json) std::cout << benchRegisterTable(report) << "\n";
@@ -264,42 +258,16 @@ int main(int argc, char** argv) {
       installSignalHandlers();
       return commandSimAngulation(feed_udp, feed_serial, feed_baud, feed_rate, feed_seconds, feed_config, g_stop);
     }
-  } catch (const ConfigError& e) {
-    std::cerr << "carmd: config: " << e.what() << "\n";
-    return 2;
-  } catch (const GeometryError& e) {
-    std::cerr << "carmd: geometry: " << e.what() << "\n";
-    return 2;
-  } catch (const RecorderRefused& e) {
-    std::cerr << "carmd: record: " << e.what() << "\n";
-    return 2;
-  } catch (const RecorderError& e) {
-    std::cerr << "carmd: record: " << e.what() << "\n";
-    return 1;
-  } catch (const drivers::XaError& e) {
-    std::cerr << "carmd: xa: " << e.what() << "\n";
-    return 2;
-  } catch (const drivers::HidDescriptorError& e) {
-    std::cerr << "carmd: hid: " << e.what() << "\n";
-    return 2;
-  } catch (const drivers::HidRecordingError& e) {
-    std::cerr << "carmd: hid: " << e.what() << "\n";
-    return 2;
-  } catch (const drivers::HidDeviceError& e) {
-    std::cerr << "carmd: hid: " << e.what() << "\n";
-    return 2;
   } catch (const VolumeError& e) {
+    // Until VolumeError derives InputError(what, "volume") (render/volume_io.hpp).
     std::cerr << "carmd: volume: " << e.what() << "\n";
     return 2;
-  } catch (const RenderError& e) {
-    std::cerr << "carmd: render: " << e.what() << "\n";
+  } catch (const InputError& e) {
+    std::cerr << "carmd: " << e.domain() << (*e.domain() ? ": " : "") << e.what() << "\n";
+    return 2;
+  } catch (const RuntimeFailure& e) {
+    std::cerr << "carmd: " << e.domain() << ": " << e.what() << "\n";
     return 1;
-  } catch (const ModelError& e) {
-    std::cerr << "carmd: model: " << e.what() << "\n";
-    return 2;
-  } catch (const UsageError& e) {
-    std::cerr << "carmd: " << e.what() << "\n";
-    return 2;
   } catch (const std::exception& e) {
     std::cerr << "carmd: error: " << e.what() << "\n";
     return 1;

@@ -10,6 +10,3 @@ add_library(carmd_registration
 target_link_libraries(carmd_registration PUBLIC carmd_core PRIVATE Ceres::ceres nlohmann_json::nlohmann_json ${OpenCV_LIBS}
                                          ZLIB::ZLIB EXPAT::EXPAT)
 target_include_directories(carmd_registration PRIVATE ${OpenCV_INCLUDE_DIRS})
-
-# The ITK intensity-based peer, built only where ITK is installed (a benchmark option).
-include(${CMAKE_CURRENT_LIST_DIR}/itk.cmake)

@@ -6,7 +6,7 @@ set -euo pipefail
 packages=(
   build-essential cmake ninja-build pkg-config git
   # devices
-  libusb-1.0-0-dev libhidapi-dev libv4l-dev linux-libc-dev
+  libusb-1.0-0-dev libhidapi-dev linux-libc-dev
   # vision, registration, geometry
   libopencv-dev libceres-dev libglm-dev libeigen3-dev
   # rendering: EGL + GL through glvnd, Mesa llvmpipe for machines without a GPU

@@ -71,7 +71,8 @@ set_tests_properties(hil_vm PROPERTIES LABELS hil SKIP_RETURN_CODE 77 TIMEOUT 18
 
 # The registration benchmark's cases, its quick run and the real-phantom regression.
 add_executable(carmd_regbench_tests test_registration_cases.cpp)
-target_link_libraries(carmd_regbench_tests PRIVATE carmd_daemon carmd_sim carmd_registration carmd_core GTest::gtest_main)
+target_link_libraries(carmd_regbench_tests PRIVATE carmd_bench carmd_daemon carmd_sim carmd_registration carmd_core
+                                                   GTest::gtest_main)
 target_compile_definitions(carmd_regbench_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_regbench_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 600)
 

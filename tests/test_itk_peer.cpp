@@ -1,4 +1,4 @@
-// The ITK intensity-based peer (registration/itk_peer.hpp): its DRR must land where
+// The ITK intensity-based peer (bench/itk_peer.hpp): its DRR must land where
 // CarmView::project says (mirror, pose and volume-direction conventions), agree with the
 // simulator's own ray integrals, and recover a known small perturbation.
 #include <gtest/gtest.h>
@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "registration/itk_peer.hpp"
+#include "bench/itk_peer.hpp"
 #include "sim/fluoro.hpp"
 #include "sim/phantom.hpp"
 #include "sim/scenario.hpp"

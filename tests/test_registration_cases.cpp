@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "daemon/bench_register.hpp"
+#include "bench/bench_register.hpp"
 #include "daemon/register.hpp"
 #include "registration/refine.hpp"
 #include "registration/vtk_centerlines.hpp"

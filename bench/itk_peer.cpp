@@ -1,4 +1,4 @@
-#include "registration/itk_peer.hpp"
+#include "bench/itk_peer.hpp"
 
 #include <Eigen/Dense>
 #include <algorithm>

@@ -11,8 +11,8 @@
 //   real_phantom: joint, single_view[], leave_one_out[] (mm at the isocentre), or
 //     skipped + reason.
 //   targets[]: the targets with the measured value and pass.
-//   peer: null until the ITK intensity-based peer (registration/itk_peer.hpp) is wired.
-#include "daemon/bench_register.hpp"
+//   peer: null until the ITK intensity-based peer (bench/itk_peer.hpp) is wired.
+#include "bench/bench_register.hpp"
 
 #include <Eigen/Geometry>
 #include <algorithm>
@@ -27,10 +27,11 @@
 #include <sstream>
 #include <vector>
 
-#include "daemon/register.hpp"
 #ifdef CARMD_HAVE_ITK
-#include "registration/itk_peer.hpp"
+#include "bench/itk_peer.hpp"
 #endif
+#include "core/stats.hpp"
+#include "daemon/register.hpp"
 #include "registration/refine.hpp"
 #include "registration/vessel_features.hpp"
 #include "registration/vtk_centerlines.hpp"
@@ -81,11 +82,9 @@ struct Quantiles {
   double median = 0.0, p90 = 0.0;
 };
 
-Quantiles quantiles(std::vector<double> v) {
-  if (v.empty()) return {};
-  std::sort(v.begin(), v.end());
-  const auto at = [&](double q) { return v[static_cast<size_t>(std::lround(q * static_cast<double>(v.size() - 1)))]; };
-  return {at(0.5), at(0.9)};
+// Nearest rank: every figure is one of the measured samples.
+Quantiles quantiles(const std::vector<double>& v) {
+  return {percentile(v, 0.5, PercentileRank::Nearest), percentile(v, 0.9, PercentileRank::Nearest)};
 }
 
 json quantilesJson(const std::vector<double>& v) {
@@ -93,7 +92,7 @@ json quantilesJson(const std::vector<double>& v) {
   return {{"median", q.median}, {"p90", q.p90}, {"samples", v.size()}};
 }
 
-double median(std::vector<double> v) { return quantiles(std::move(v)).median; }
+double median(std::vector<double> v) { return percentile(std::move(v), 0.5, PercentileRank::Nearest); }
 
 // ---------------------------------------------------------------------------------
 // Simulated cases.
