@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/mailbox.hpp"
+#include "core/stats.hpp"
 #include "daemon/compositor.hpp"
 #include "daemon/pipeline_builder.hpp"
 #include "daemon/recorder.hpp"
@@ -19,16 +20,6 @@
 
 namespace carmd {
 namespace {
-
-// TODO(merge): core/stats.hpp's percentile from branch tidy.
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const double pos = q * static_cast<double>(v.size() - 1);
-  const size_t lo = static_cast<size_t>(pos);
-  const size_t hi = std::min(lo + 1, v.size() - 1);
-  return v[lo] + (v[hi] - v[lo]) * (pos - static_cast<double>(lo));
-}
 
 // What the loop counts of one run.
 struct RunCounters {

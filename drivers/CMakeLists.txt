@@ -32,7 +32,8 @@ add_library(carmd_drivers
   v4l2_capture.cpp
   v4l2_output.cpp
 )
-# hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers.
+# hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers;
+# zlib computes the angulation protocol's CRC-32.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
                                     PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB
                                             ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY})

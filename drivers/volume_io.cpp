@@ -8,7 +8,7 @@
 namespace carmd {
 
 VolumeError::VolumeError(const std::string& file, const std::string& field, const std::string& why)
-    : std::runtime_error(file + ": " + field + ": " + why), file_(file), field_(field) {}
+    : InputError(file + ": " + field + ": " + why, "volume"), file_(file), field_(field) {}
 
 Volume readVolume(const std::string& path) {
   namespace fs = std::filesystem;

@@ -29,13 +29,14 @@
 #include <stdexcept>
 #include <string>
 
+#include "core/error.hpp"
 #include "core/volume.hpp"
 
 namespace carmd {
 
 // Every failure of readVolume: unreadable, malformed, inconsistent or unsupported input.
 // what() is "<file>: <field>: <why>", e.g. "x.mha: ElementSpacing: must be finite and > 0".
-class VolumeError : public std::runtime_error {
+class VolumeError : public InputError {
  public:
   VolumeError(const std::string& file, const std::string& field, const std::string& why);
   const std::string& file() const { return file_; }
