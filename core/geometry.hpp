@@ -5,6 +5,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "core/options.hpp"
 #include "core/time.hpp"
 
 namespace carmd {
@@ -26,6 +27,16 @@ struct Angulation {
   // patient LPS axes. The isocentre then sits at -table_mm in patient coordinates.
   Eigen::Vector3d table_mm = Eigen::Vector3d::Zero();
   bool moving = false;  // the C-arm reports motion: geometry not trustworthy
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("primary_deg", primary_deg, "LAO +, RAO - (DICOM PS3.3 C.8.7.5.1.2)", Range{-180, 180});
+    v.field("secondary_deg", secondary_deg, "CRAN +, CAUD -", Range{-90, 90});
+    v.field("sid_mm", sid_mm, "source to image (detector) distance", Range{100, 3000});
+    v.field("sod_mm", sod_mm, "source to isocentre distance", Range{50, 2900});
+    v.field("table_mm", std::array{&table_mm[0], &table_mm[1], &table_mm[2]}, "table displacement in patient LPS axes",
+            Range{-3000, 3000});
+  }
 };
 
 struct Detector {
@@ -38,6 +49,16 @@ struct Detector {
 
   static Detector centered(int w, int h, double spacing_mm) {
     return {w, h, spacing_mm, spacing_mm, (w - 1) / 2.0, (h - 1) / 2.0};
+  }
+
+  // The principal point is not a field: its configuration means "negative: the
+  // centre", which depends on the size (daemon/config.cpp resolves it).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("width", width, "image columns", Range{16, 8192});
+    v.field("height", height, "image rows", Range{16, 8192});
+    v.field("pixel_spacing_mm", std::array{&spacing_col_mm, &spacing_row_mm},
+            "[between columns, between rows] at the detector", Range{1e-3, 10});
   }
 };
 

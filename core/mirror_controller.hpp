@@ -8,6 +8,7 @@
 
 #include "core/geometry.hpp"
 #include "core/mirror.hpp"
+#include "core/options.hpp"
 #include "core/time.hpp"
 
 namespace carmd {
@@ -56,6 +57,24 @@ struct MirrorState {
   double tilt_pitch_deg = 0.0;
   DepthEncoding encoding = DepthEncoding::RGB;
   bool roi_enabled = true;
+
+  // Where the mirror starts ([mirror]); the tilt always starts aligned.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("distance_mm", distance_mm, "mirror centre to the spot of interest", Range{10, 300});
+    v.field("half_size_mm", half_size_mm, "half the side of the square mirror, or the circle's radius", Range{5, 150});
+    v.field("azimuth_deg", azimuth_deg, "start of the orbit about the view axis, from the image's right towards up",
+            Range{-360, 360});
+    v.field("elevation_deg", elevation_deg, "start elevation towards the source", Range{-75, 75});
+  }
+  // What the overlay starts with ([overlay]); the user's input toggles both.
+  template <class V>
+  void visitOverlayFields(V& v) {
+    v.field("encoding", encoding, "colour depth encoding: \"RGB\", \"RB\", \"HSI\" or \"GRAY\" (Eq 9-11)",
+            {{"RGB", DepthEncoding::RGB}, {"RB", DepthEncoding::RB}, {"HSI", DepthEncoding::HSI},
+             {"GRAY", DepthEncoding::GRAY}});
+    v.field("roi", roi_enabled, "ROI sphere about the spot of interest (§2.5)");
+  }
 };
 
 // What the renderer and the recording need for one frame.

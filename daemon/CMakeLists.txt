@@ -1,8 +1,3 @@
-# The embedded default configuration, compiled in as a string.
-file(READ ${CMAKE_CURRENT_SOURCE_DIR}/default_config.toml CARMD_DEFAULT_CONFIG_TOML)
-configure_file(default_config_toml.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/generated/daemon/default_config_toml.hpp @ONLY)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS default_config.toml)
-
 add_library(carmd_daemon
   config.cpp
   compositor.cpp
@@ -12,7 +7,6 @@ add_library(carmd_daemon
   register.cpp
   bench_register.cpp
 )
-target_include_directories(carmd_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers
          spdlog::spdlog tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json ${OpenCV_LIBS})

@@ -1,7 +1,10 @@
 #pragma once
-// carmd's configuration: the embedded default TOML, a user file over it, flags
-// over both. Every key is declared once in config.cpp's schema with its range;
-// the default file documents them (default_config.toml).
+// carmd's configuration: the modules' own settings structs (each names its fields,
+// docs and ranges once: core/options.hpp), a user file over their defaults, flags
+// over both. config.cpp binds TOML sections to these members in one table; the
+// default file (default_config.toml) is what that table prints.
+#include <Eigen/Core>
+#include <array>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -11,6 +14,16 @@
 
 #include "core/geometry.hpp"
 #include "core/mirror_controller.hpp"
+#include "core/options.hpp"
+#include "drivers/angulation_link.hpp"
+#include "drivers/v4l2_capture.hpp"
+#include "drivers/v4l2_output.hpp"
+#include "registration/tracker.hpp"
+#include "render/cpu_overlay.hpp"
+#include "render/display_sink.hpp"
+#include "render/raycast_scene.hpp"
+#include "sim/scenario.hpp"
+#include "sim/sources.hpp"
 
 namespace carmd {
 
@@ -22,93 +35,147 @@ class ConfigError : public std::runtime_error {
 
 enum class Pacing { RealTime, Step };
 
-struct Config {
-  struct Run {
-    long frames = 0;
-    Pacing pacing = Pacing::RealTime;
-  } run;
-  Detector detector;
-  int bits = 8;
-  Angulation angulation;
-  double stale_after_ms = 200.0;
-  double carm_update_hz = 50.0;
-  struct Move {
-    bool enabled = false;
-    double primary_deg = 0.0, secondary_deg = 0.0, start_s = 0.0, duration_s = 0.0;
-  } move;
-  struct Sim {
-    long seed = 7;
-    double fps = 15.0;
-    int generations = 4;
-    double aneurysm_radius_mm = 4.0;
-    int volume_dim = 256;
-    double voxel_mm = 0.5;
-    double photons_per_pixel = 4000.0;
-    double electronic_noise = 3.0;
-    double shutter_radius = 0.95;
-  } sim;
-  struct Mirror {
-    double distance_mm = 60.0, half_size_mm = 25.0, azimuth_deg = 0.0, elevation_deg = 0.0;
-    double input_hz = 30.0, azimuth_amplitude_deg = 60.0, elevation_amplitude_deg = 20.0, period_s = 16.0;
-    bool circle = false;
-    double rim_mm = 1.5;
-  } mirror;
-  struct Overlay {
-    DepthEncoding encoding = DepthEncoding::RGB;
-    bool roi = true;
-    double roi_radius_mm = 30.0;
-    double roi_outside_factor = 0.25;
-    bool mirror = true;
-    int line_px = 2;
-    double window = 0.0, level = 0.0;
-    bool gl = true;  // the EGL ray caster; false: CPU centerlines
-    double occlusion_w = 0.7, contour_exponent = 1.0, opacity_per_mm = 0.9, threshold = 0.5, step_mm = 0.5;
-    bool depth_fade = false;
-    bool occlusive = true;  // Eq 7; false: Eq 5-6
-    double value_min = 0.0, value_max = 0.0;  // both 0: automatic
-  } overlay;
-  int egl_device = -1;
-  // Where frames, angulation and mirror input come from outside --sim, and where
-  // the composited frames go besides the recording.
-  struct Input {
-    std::string frames = "v4l2";      // v4l2
-    std::string angulation = "serial";  // serial | udp
-    std::string mirror = "hid";        // hid | script (the simulator's scripted swing) | none
-    std::string v4l2_device = "/dev/video0";  // path, card or bus name
-    std::vector<std::string> v4l2_formats = {"Y16", "Y12", "Y10", "GREY", "YUYV", "MJPG"};
-    int v4l2_buffers = 4;
-    double v4l2_fps = 15.0;
-    double no_signal_after_frames = 5.0;
-    std::string serial_device = "/dev/ttyUSB0";
-    int serial_baud = 115200;
-    std::string udp_bind = "0.0.0.0";
-    int udp_port = 5005;
-    std::string hid_device = "any";  // VID:PID, VID:PID@page:usage, usage=page:usage, /dev/hidrawN, any
-  } input;
-  struct Output {
-    std::string v4l2_device;  // e.g. a v4l2loopback node; empty: none
-    std::string v4l2_format = "YUYV";
-    std::string display = "none";  // none | window (X11) | kms (DRM/KMS, no X server)
-    std::string drm_device = "/dev/dri/card0";
-    std::string connector;  // kms: empty = the first connected
-    int window_width = 1024, window_height = 1024;
-    bool fullscreen = false;
-  } output;
-  struct Registration {
-    bool tracking = true;               // refine per frame on a worker thread
-    double min_vessel_fraction = 2e-3;  // less vessel signal: the frame is skipped
-    double max_from_machine_deg = 15.0, max_from_machine_mm = 30.0;
-    // Simulator only: how far the stored (machine) model pose is from the truth,
-    // a rotation about the model centroid and a shift, so tracking has work to do.
-    double sim_error_deg = 0.0;
-    Eigen::Vector3d sim_error_mm = Eigen::Vector3d::Zero();
-  } registration;
+// [run]
+struct RunSettings {
+  long frames = 0;
+  Pacing pacing = Pacing::RealTime;
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("frames", frames, "stop after this many output frames (0: run until SIGINT/SIGTERM)", Range{0, 1e9});
+    v.field("pacing", pacing,
+            "\"realtime\": sources follow the wall clock; \"step\": as fast as possible, deterministic",
+            {{"realtime", Pacing::RealTime}, {"step", Pacing::Step}});
+  }
 };
 
+// [carm], besides the start angulation.
+struct CarmSettings {
+  double stale_after_ms = 200.0;
+  double update_hz = 50.0;
+
+  TimeNs staleAfterNs() const { return static_cast<TimeNs>(stale_after_ms * kNsPerMs); }
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("stale_after_ms", stale_after_ms,
+            "older angulation at a frame's capture time: overlay is stale, not live", Range{1, 60000});
+    v.field("update_hz", update_hz, "rate of the (simulated) C-arm interface", Range{1, 1000});
+  }
+};
+
+// [overlay], besides the ray caster's, the CPU overlay's and the mirror's own.
+enum class OverlayRenderer { Gl, Cpu };
+struct OverlaySettings {
+  OverlayRenderer renderer = OverlayRenderer::Gl;
+  double value_min = 0.0, value_max = 0.0;  // both 0: automatic
+  double window = 0.0, level = 0.0;         // 0: the full range of the frame's bits
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("renderer", renderer,
+            "\"gl\": EGL ray caster (contours, depth colour, mirror); \"cpu\": projected centerlines only",
+            {{"gl", OverlayRenderer::Gl}, {"cpu", OverlayRenderer::Cpu}});
+    v.field("value_min", value_min, "volume values mapped to the ray caster's [0, 1]; both 0: automatic",
+            Range{-1e9, 1e9});
+    v.field("value_max", value_max,
+            "(the simulator's phantom is [0, 1]; automatic is the median to the 99.5th percentile)", Range{-1e9, 1e9});
+    v.field("window", window, "grey window of the frame; 0: the full range of `bits`", Range{0, 65536});
+    v.field("level", level, "grey level (centre of the window)", Range{0, 65536});
+  }
+};
+
+// [input]: where frames, angulation and mirror input come from outside --sim.
+enum class FrameInput { V4l2 };
+enum class AngulationInput { Serial, Udp };
+enum class MirrorInputKind { Hid, Script, None };
+struct InputSettings {
+  FrameInput frames = FrameInput::V4l2;
+  AngulationInput angulation = AngulationInput::Serial;
+  MirrorInputKind mirror = MirrorInputKind::Hid;
+  // [input.hid]: parsed by drivers::HidSelector::parse when the device is opened.
+  std::string hid_device = "any";
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("frames", frames, "the frame grabber: V4L2 capture", {{"v4l2", FrameInput::V4l2}});
+    v.field("angulation", angulation,
+            "the C-arm interface (docs/angulation-protocol.md): \"serial\" or \"udp\"",
+            {{"serial", AngulationInput::Serial}, {"udp", AngulationInput::Udp}});
+    v.field("mirror", mirror, "mirror control: \"hid\", \"script\" (the simulator's scripted swing) or \"none\"",
+            {{"hid", MirrorInputKind::Hid}, {"script", MirrorInputKind::Script}, {"none", MirrorInputKind::None}});
+  }
+};
+
+// [output.display] kind: none, or one of render/display_sink's.
+enum class DisplayOutput { None, Window, Kms };
+std::string_view toString(DisplayOutput d);  // "none", "window", "kms" (the configuration's spelling)
+
+// [registration], besides the tracker's.
+struct RegistrationSettings {
+  bool tracking = true;  // refine per frame on a worker thread
+  // Simulator only: how far the stored (machine) model pose is from the truth,
+  // a rotation about the model centroid and a shift, so tracking has work to do.
+  double sim_error_deg = 0.0;
+  Eigen::Vector3d sim_error_mm = Eigen::Vector3d::Zero();
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("tracking", tracking, "refine the model pose on every contrast-filled frame (worker thread)");
+    v.field("sim_error_deg", sim_error_deg,
+            "simulator only: stored model pose rotated from the truth (about the model centroid)", Range{0, 45});
+    v.field("sim_error_mm", std::array{&sim_error_mm[0], &sim_error_mm[1], &sim_error_mm[2]},
+            "... and shifted (LPS mm), so tracking has an error to remove", Range{-100, 100});
+  }
+};
+
+// Every setting, held in the struct of the module that uses it. The initializers
+// here are the daemon's defaults where they differ from a module's own.
+struct Config {
+  RunSettings run;
+  Detector detector;  // cx, cy resolved from principal_point
+  std::array<double, 2> principal_point = {-1.0, -1.0};  // negative: the image centre
+  Angulation angulation{.primary_deg = 30.0, .secondary_deg = 15.0};
+  CarmSettings carm;
+  sim::CarmMove move;
+  sim::ScenarioParams sim;  // fluoro.bits is the detector's bits; fluoro.seed follows the seed
+  MirrorState mirror{.distance_mm = 35.0, .half_size_mm = 16.0};
+  MirrorSpec mirror_look;  // shape and rim; enabled and pose follow the controller
+  sim::MirrorScript mirror_script;
+  OverlaySettings overlay;
+  RenderSettings render;      // the ray caster's look; encoding and ROI follow `mirror`
+  OverlayStyle overlay_style;  // the CPU overlay's line width and mirror switch
+  int egl_device = -1;
+  InputSettings input;
+  drivers::V4l2CaptureOptions capture{.device = "/dev/video0"};  // size: the detector's
+  drivers::SerialAngulationConfig serial{.device_path = "/dev/ttyUSB0"};
+  drivers::UdpAngulationConfig udp{.port = 5005};
+  drivers::V4l2OutputOptions v4l2_output;  // size and rate: the input's
+  DisplayOutput display = DisplayOutput::None;
+  DisplayOptions display_options{.width = 1024, .height = 1024};
+  TrackerParams tracker;
+  RegistrationSettings registration;
+};
+
+// What `carmd config` prints: every key with its default and doc, from the table.
 std::string_view defaultConfigToml();
 
-// `overrides` are (key, TOML value) pairs from the command line, e.g. ("sim.seed", "3").
-// Throws ConfigError; also checks that the geometry can exist (SID > SOD...).
+// Every key the table binds ("section.name"), in the printed order: what --set
+// (and any later surface that sets a key) accepts.
+std::vector<std::string> configKeys();
+
+// Sets one key from its TOML value text (e.g. ("sim.seed", "3")) with the file's
+// checks and messages, `origin` naming where it came from. Throws ConfigError.
+// Derived values (principal point, noise seed) follow in resolveConfig.
+void setConfigValue(Config& config, const std::string& key, const std::string& toml_value,
+                    const std::string& origin);
+
+// Derives what follows from other keys and checks that the geometry can exist
+// (SID > SOD...). Throws ConfigError.
+void resolveConfig(Config& config);
+
+// The defaults, a user file over them, then `overrides`: (key, TOML value) pairs
+// from the command line, e.g. ("sim.seed", "3"). Throws ConfigError.
 Config loadConfig(const std::optional<std::string>& path,
                   const std::vector<std::pair<std::string, std::string>>& overrides = {});
 

@@ -19,6 +19,7 @@
 
 #include "core/geometry.hpp"
 #include "core/mailbox.hpp"
+#include "core/options.hpp"
 #include "core/source.hpp"
 #include "core/time.hpp"
 #include "drivers/angulation_protocol.hpp"
@@ -124,6 +125,13 @@ struct SerialAngulationConfig {
   TimeNs reopen_initial_ns = 100 * kNsPerMs;  // backoff after a loss or failed open, doubling...
   TimeNs reopen_max_ns = 2 * kNsPerS;         // ...up to this
   AngulationLinkOptions link;
+
+  // The configured port ([input.serial]).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("device", device_path, "better a stable /dev/serial/by-id/... link");
+    v.field("baud", baud, "8N1 raw", Range{1200, 4000000});
+  }
 };
 
 // Reads the protocol from a serial device (USB-serial adapter, pty). Opens on
@@ -154,6 +162,13 @@ struct UdpAngulationConfig {
   std::string bind_address = "0.0.0.0";  // IPv4 dotted quad
   std::uint16_t port = 0;                // 0: an ephemeral port (see boundPort())
   AngulationLinkOptions link;
+
+  // The configured socket ([input.udp]).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("bind", bind_address, "");
+    v.field("port", port, "", Range{1, 65535});
+  }
 };
 
 // Reads the protocol from UDP datagrams (one or more whole frames per datagram; a

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "core/image.hpp"
+#include "core/options.hpp"
 #include "core/source.hpp"
 #include "core/time.hpp"
 
@@ -85,6 +86,20 @@ struct V4l2CaptureOptions {
   double no_signal_after_intervals = 5.0;
   TimeNs reopen_backoff_min_ns = 100 * kNsPerMs;
   TimeNs reopen_backoff_max_ns = 2 * kNsPerS;
+
+  // The configured grabber ([input.v4l2]); the size is the detector's.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("device", device, "a path, or the card / bus name VIDIOC_QUERYCAP reports");
+    v.field("formats", formats, "tried in this order",
+            {{"Y16", CapturePixelFormat::Y16}, {"Y12", CapturePixelFormat::Y12}, {"Y10", CapturePixelFormat::Y10},
+             {"GREY", CapturePixelFormat::Grey}, {"YUYV", CapturePixelFormat::Yuyv},
+             {"MJPG", CapturePixelFormat::Mjpeg}, {"MJPEG", CapturePixelFormat::Mjpeg}});
+    v.field("buffers", buffers, "MMAP buffers (at least 4 for a grabber that must never stall)", Range{2, 32});
+    v.field("fps", fps, "frame rate asked for", Range{0.5, 240});
+    v.field("no_signal_after_frames", no_signal_after_intervals, "no frame for this many intervals: \"no signal\"",
+            Range{1, 1000});
+  }
 };
 
 // What the device actually gave after VIDIOC_S_FMT / VIDIOC_S_PARM.

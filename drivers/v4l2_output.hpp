@@ -17,6 +17,7 @@
 
 #include "core/image.hpp"
 #include "core/mailbox.hpp"
+#include "core/options.hpp"
 #include "core/time.hpp"
 
 namespace cv {
@@ -47,6 +48,15 @@ struct V4l2OutputOptions {
   double fps = 15.0;  // announced with VIDIOC_S_PARM where the node takes it
   TimeNs reopen_backoff_min_ns = 100 * kNsPerMs;
   TimeNs reopen_backoff_max_ns = 2 * kNsPerS;
+
+  // The configured output ([output.v4l2]); size and rate are the input's.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("device", device, "composited frames into a V4L2 output (e.g. v4l2loopback); \"\": none");
+    v.field("format", format, "GREY, YUYV, RGB24 or BGR24",
+            {{"YUYV", OutputPixelFormat::Yuyv}, {"GREY", OutputPixelFormat::Grey}, {"RGB24", OutputPixelFormat::Rgb24},
+             {"BGR24", OutputPixelFormat::Bgr24}});
+  }
 };
 
 struct V4l2OutputFormat {

@@ -17,6 +17,7 @@
 
 #include "core/geometry.hpp"
 #include "core/image.hpp"
+#include "core/options.hpp"
 #include "core/vessel_model.hpp"
 #include "registration/refine.hpp"
 #include "registration/registration.hpp"
@@ -40,6 +41,16 @@ struct TrackerParams {
   // registration: treated as failed.
   double max_from_machine_deg = 15.0;
   double max_from_machine_mm = 30.0;
+
+  // The configured part ([registration]).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("min_vessel_fraction", min_vessel_fraction,
+            "frames with fewer centreline pixels (fraction of the field) are skipped", Range{0, 1});
+    v.field("max_from_machine_deg", max_from_machine_deg,
+            "an accepted pose further from the machine pose than this is a drift: rejected", Range{0, 90});
+    v.field("max_from_machine_mm", max_from_machine_mm, "", Range{0, 500});
+  }
 };
 
 struct TrackerStats {

@@ -9,6 +9,7 @@
 #include "core/geometry.hpp"
 #include "core/image.hpp"
 #include "core/mirror_controller.hpp"
+#include "core/options.hpp"
 #include "core/vessel_model.hpp"
 
 namespace carmd {
@@ -33,6 +34,13 @@ struct OverlayStyle {
   // false: a 3D layer was composited first; draw only the annotations on top
   // (mirror outline, corner arrows, pointers, banner).
   bool cpu_layer = true;
+
+  // The configured part ([overlay]); the rest follows the mirror and the ray caster's settings.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("mirror", mirror_enabled, "draw the virtual mirror");
+    v.field("line_px", line_px, "centerline width inside the ROI", Range{1, 16});
+  }
 };
 
 struct OverlayInput {

@@ -8,6 +8,7 @@
 #include <memory>
 #include <string>
 
+#include "core/options.hpp"
 #include "render/egl_context.hpp"  // RenderError
 
 namespace cv {
@@ -33,6 +34,16 @@ struct DisplayOptions {
   bool fullscreen = false;                   // window: screen-sized, _NET_WM_STATE_FULLSCREEN
   std::string title = "carmd";               // window: its title
   double max_fps = 0;                        // presents at most this often (0 = as the display allows)
+
+  // The configured display ([output.display]); the kind is the daemon's choice (or none).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("drm_device", drm_device, "kms: the DRM card");
+    v.field("connector", connector, "kms: e.g. \"HDMI-A-1\"; \"\": the first connected (its preferred mode)");
+    v.field("width", width, "window size", Range{64, 16384});
+    v.field("height", height, "", Range{64, 16384});
+    v.field("fullscreen", fullscreen, "window: cover the screen");
+  }
 };
 
 enum class DisplayState {

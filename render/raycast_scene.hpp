@@ -9,6 +9,7 @@
 #include "core/geometry.hpp"
 #include "core/mirror.hpp"
 #include "core/mirror_controller.hpp"
+#include "core/options.hpp"
 #include "core/volume.hpp"
 
 namespace carmd {
@@ -37,6 +38,24 @@ struct RenderSettings {
   // Performance switches; the brute-force reference turns both off.
   bool empty_space_skipping = true;
   bool early_termination = true;
+
+  // The configured look ([overlay]); encoding and roi_enabled follow the mirror
+  // controller, the ROI centre the spot of interest, the value window the volume.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("compositing", compositing, "\"occlusive\" (Eq 7) or \"front-to-back\" (Eq 5-6)",
+            {{"occlusive", Compositing::Occlusive}, {"front-to-back", Compositing::FrontToBack}});
+    v.field("occlusion_w", occlusion_w, "Eq 7 occlusion factor w: 0 contours of all depths, 1 vessels hide what is behind",
+            Range{0, 1});
+    v.field("contour_exponent", contour_exponent, "silhouette sharpness of the contour modulation", Range{0.25, 8});
+    v.field("opacity_per_mm", opacity_per_mm, "opacity of vessel material per mm before contour modulation",
+            Range{0, 10});
+    v.field("threshold", threshold, "vessel wall as a fraction of the volume's value window", Range{0.05, 0.95});
+    v.field("step_mm", step_mm, "ray sampling step", Range{0.05, 5});
+    v.field("depth_fade", depth_fade, "far vessels fade (§2.4)");
+    v.field("roi_radius_mm", roi_radius_mm, "radius of the ROI sphere", Range{1, 500});
+    v.field("roi_outside_factor", roi_outside_factor, "colour and opacity kept outside the ROI, 0..1", Range{0, 1});
+  }
 };
 
 enum class MirrorShape { Rectangle, Circle };
@@ -51,6 +70,14 @@ struct MirrorSpec {
   MirrorPose pose;      // half_size_mm.x() is the radius of a circular mirror
   double rim_mm = 1.5;  // visible frame / rim thickness on the face
   std::array<double, 4> background = kMirrorBackground;  // the face behind the reflection
+
+  // The configured mirror ([mirror]); whether it shows and its pose follow the controller.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("shape", shape, "\"rectangle\" (the paper's) or \"circle\" (its §5 future work)",
+            {{"rectangle", MirrorShape::Rectangle}, {"circle", MirrorShape::Circle}});
+    v.field("rim_mm", rim_mm, "visible frame / rim on the mirror's face", Range{0, 20});
+  }
 };
 
 struct Scene {

@@ -2,9 +2,11 @@
 // The simulated world of a `carmd run --sim`: a seeded vessel phantom, its
 // voxelized contrast volume, the centerline model carmd overlays and the
 // fluoroscopy simulator that images it. The aneurysm centres are ground truth.
+#include <cstdint>
 #include <memory>
 
 #include "core/vessel_model.hpp"
+#include "core/options.hpp"
 #include "core/volume.hpp"
 #include "sim/fluoro.hpp"
 #include "sim/phantom.hpp"
@@ -16,6 +18,27 @@ struct ScenarioParams {
   int volume_dim = 256;
   double voxel_mm = 0.5;
   FluoroParams fluoro;
+  double fps = 15.0;  // frame rate of the simulated fluoroscopy (the frame source's)
+
+  // The configured world ([sim]); fluoro.bits is the detector's, the noise seed follows the seed.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("seed", phantom.seed, "phantom and noise seed: the same seed gives the same run", Range{0, 9.0e15});
+    v.field("fps", fps, "frame rate of the simulated fluoroscopy", Range{0.5, 240});
+    v.field("generations", phantom.generations, "branching levels of the vessel tree", Range{1, 7});
+    v.field("aneurysm_radius_mm", phantom.aneurysm_radius_mm, "saccular aneurysm radius (the spot of interest)",
+            Range{0.5, 20});
+    v.field("volume_dim", volume_dim, "phantom volume voxels per side", Range{32, 512});
+    v.field("voxel_mm", voxel_mm, "phantom voxel size", Range{0.05, 5});
+    v.field("photons_per_pixel", fluoro.photons_per_pixel, "unattenuated quanta per pixel (sets quantum noise)",
+            Range{1, 1e7});
+    v.field("electronic_noise", fluoro.electronic_noise, "detector read noise, quanta (standard deviation)",
+            Range{0, 1e4});
+    v.field("shutter_radius", fluoro.shutter_radius_frac,
+            "circular shutter radius as a fraction of half the smaller side; 0: none", Range{0, 2});
+  }
+  // The noise seed of a configured run, derived from the phantom's seed.
+  std::uint64_t noiseSeed() const { return phantom.seed * 7919u + 11u; }
 };
 
 struct Scenario {

@@ -8,6 +8,7 @@
 #include "core/image.hpp"
 #include "core/mailbox.hpp"
 #include "core/mirror_controller.hpp"
+#include "core/options.hpp"
 #include "core/pacer.hpp"
 #include "core/source.hpp"
 #include "sim/fluoro.hpp"
@@ -24,6 +25,31 @@ struct AngulationTrajectory {
   double duration_s = 0.0;
 
   Angulation at(double t_s) const;
+};
+
+// A configured C-arm move ([carm.move]): from the start angulation to these angles.
+struct CarmMove {
+  bool enabled = false;
+  double primary_deg = -20.0;  // target angles
+  double secondary_deg = 0.0;
+  double start_s = 5.0;
+  double duration_s = 3.0;
+
+  AngulationTrajectory from(const Angulation& start) const {
+    AngulationTrajectory t{start, start, enabled, start_s, duration_s};
+    t.to.primary_deg = primary_deg;
+    t.to.secondary_deg = secondary_deg;
+    return t;
+  }
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("enabled", enabled, "");
+    v.field("primary_deg", primary_deg, "target angles", Range{-180, 180});
+    v.field("secondary_deg", secondary_deg, "", Range{-90, 90});
+    v.field("start_s", start_s, "when the motion starts, seconds from the start of the run", Range{0, 1e6});
+    v.field("duration_s", duration_s, "", Range{0, 1e6});
+  }
 };
 
 
@@ -70,6 +96,17 @@ struct MirrorScript {
   double azimuth_amplitude_deg = 60.0;
   double elevation_amplitude_deg = 20.0;
   double period_s = 16.0;
+
+  // The configured script ([mirror]).
+  template <class V>
+  void visitFields(V& v) {
+    v.field("input_hz", rate_hz, "rate of the scripted mirror input in simulation", Range{1, 1000});
+    v.field("azimuth_amplitude_deg", azimuth_amplitude_deg,
+            "scripted input: the orbit swings this far either side of azimuth_deg", Range{0, 180});
+    v.field("elevation_amplitude_deg", elevation_amplitude_deg,
+            "scripted input: elevation swing (at twice the azimuth's rate)", Range{0, 75});
+    v.field("period_s", period_s, "scripted input: one azimuth swing back and forth", Range{0.5, 3600});
+  }
 };
 
 class SimMirrorInputSource final : public Source<MirrorInput>, private PacedSource {
