@@ -120,13 +120,7 @@ int commandSimAngulation(const std::optional<std::string>& udp, const std::optio
                          const std::atomic<bool>& stop) {
   if (udp.has_value() == serial.has_value()) throw UsageError("sim angulation: give exactly one of --udp or --serial");
   const Config config = loadConfig(config_path);
-  sim::AngulationTrajectory trajectory;
-  trajectory.from = trajectory.to = config.angulation;
-  trajectory.to.primary_deg = config.move.primary_deg;
-  trajectory.to.secondary_deg = config.move.secondary_deg;
-  trajectory.moves = config.move.enabled;
-  trajectory.start_s = config.move.start_s;
-  trajectory.duration_s = config.move.duration_s;
+  const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
 
   std::unique_ptr<drivers::AngulationSender> sender;
   if (udp) {
@@ -175,7 +169,7 @@ int commandBenchFramePath(const BenchFlags& flags) {
   // Same field of view at any size: scale the pixel pitch.
   const double spacing = 0.3 * 512.0 / flags.size;
   config.detector = Detector::centered(flags.size, flags.size, spacing);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(config), Eigen::Vector3d::Zero());
+  const sim::Scenario world = sim::buildScenario(config.sim, Eigen::Vector3d::Zero());
   const Eigen::Vector3d soi = world.model.spots_of_interest.front();
 
   Frame frame;
@@ -184,7 +178,7 @@ int commandBenchFramePath(const BenchFlags& flags) {
 
   auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer) {
     Config c = config;
-    c.overlay.mirror = mirror_on;
+    c.overlay_style.mirror_enabled = mirror_on;
     Compositor compositor(c, world.model, soi, world.model.spot_radii_mm.front(), renderer, false);
     if (renderer) {  // a first layer exists before timing, as in a running daemon
       compositor.compose(frame, angulation, {}, frame.t_capture_ns);
@@ -242,7 +236,7 @@ int commandBenchRender(const BenchRenderFlags& flags) {
   json cases = json::array();
   for (const int dim : flags.quick ? std::vector<int>{256} : std::vector<int>{256, 512}) {
     // The same phantom in a 128 mm cube: 0.5 mm voxels at 256^3, 0.25 mm at 512^3.
-    sim::ScenarioParams params = scenarioParams(config);
+    const sim::ScenarioParams& params = config.sim;
     const sim::VesselPhantom phantom = sim::generatePhantom(params.phantom, Eigen::Vector3d::Zero());
     const Volume volume = sim::voxelize(phantom, 128.0 / dim, Eigen::Vector3d::Zero(), dim);
     size_t occupied = 0;
@@ -253,7 +247,7 @@ int commandBenchRender(const BenchRenderFlags& flags) {
       const CarmView view =
           makeCarmView(config.angulation, Detector::centered(size, size, 0.3 * 512.0 / size));
       MirrorState ms;
-      ms.distance_mm = config.mirror.distance_mm;
+      ms.distance_mm = config.mirror.distance_mm;  // the configured mirror's size, a fixed orbit
       ms.half_size_mm = config.mirror.half_size_mm;
       ms.azimuth_deg = 60;
       const MirrorFrame mirror = MirrorController(ms).frame(view, soi);
@@ -313,7 +307,7 @@ int commandRender(const RenderFlags& f) {
   config.detector = Detector::centered(f.size, f.size, 0.3 * 512.0 / f.size);
   const CarmView view = makeCarmView(config.angulation, config.detector);
 
-  const MirrorState ms = mirrorStateFrom(config);
+  const MirrorState& ms = config.mirror;
   Scene scene = sceneFrom(config, view, ms, MirrorController(ms).frame(view, soi), soi);
   scene.mirror.enabled = scene.mirror.enabled && !f.no_mirror;
 
@@ -421,7 +415,7 @@ int commandSimExport(const ExportFlags& f) {
   std::vector<std::pair<std::string, std::string>> o;
   if (f.seed) o.emplace_back("sim.seed", std::to_string(*f.seed));
   const Config c = loadConfig(f.config_path, o);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(c), -c.angulation.table_mm);
+  const sim::Scenario world = sim::buildScenario(c.sim, -c.angulation.table_mm);
   const std::filesystem::path dir(f.dir);
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);
@@ -434,7 +428,7 @@ int commandSimExport(const ExportFlags& f) {
   for (const auto& p : world.model.points) cl["points"].push_back(vec(p));
   for (const auto& [a, b] : world.model.segments) cl["segments"].push_back({a, b});
   for (const auto& p : world.model.spots_of_interest) cl["spots_of_interest"].push_back(vec(p));
-  json truth = {{"seed", c.sim.seed}, {"aneurysms", json::array()}};
+  json truth = {{"seed", c.sim.phantom.seed}, {"aneurysms", json::array()}};
   for (const auto& a : world.phantom.aneurysms)
     truth["aneurysms"].push_back({{"center_mm", vec(a.center)}, {"radius_mm", a.radius_mm}, {"node", a.node}});
   for (const auto& [name, doc] : {std::pair{"centerlines.json", cl}, std::pair{"truth.json", truth}}) {

@@ -9,37 +9,15 @@ namespace carmd {
 
 using nlohmann::json;
 
-MirrorState mirrorStateFrom(const Config& c) {
-  MirrorState s;
-  s.distance_mm = c.mirror.distance_mm;
-  s.half_size_mm = c.mirror.half_size_mm;
-  s.azimuth_deg = c.mirror.azimuth_deg;
-  s.elevation_deg = c.mirror.elevation_deg;
-  s.encoding = c.overlay.encoding;
-  s.roi_enabled = c.overlay.roi;
-  return s;
-}
-
 Scene sceneFrom(const Config& c, const CarmView& view, const MirrorState& ms, const MirrorFrame& mirror,
                 const Eigen::Vector3d& soi) {
-  Scene scene{view, {}, {}};
+  Scene scene{view, c.render, c.mirror_look};
   RenderSettings& s = scene.settings;
   s.encoding = ms.encoding;
-  s.compositing = c.overlay.occlusive ? Compositing::Occlusive : Compositing::FrontToBack;
-  s.occlusion_w = c.overlay.occlusion_w;
-  s.threshold = c.overlay.threshold;
-  s.opacity_per_mm = c.overlay.opacity_per_mm;
-  s.contour_exponent = c.overlay.contour_exponent;
-  s.step_mm = c.overlay.step_mm;
-  s.depth_fade = c.overlay.depth_fade;
   s.roi_enabled = ms.roi_enabled;
   s.roi_center = soi;  // the mirror's ROI defines the overlay's (§2.5)
-  s.roi_radius_mm = c.overlay.roi_radius_mm;
-  s.roi_outside_factor = c.overlay.roi_outside_factor;
-  scene.mirror.enabled = c.overlay.mirror && mirror.valid;
-  scene.mirror.shape = c.mirror.circle ? MirrorShape::Circle : MirrorShape::Rectangle;
+  scene.mirror.enabled = c.overlay_style.mirror_enabled && mirror.valid;
   scene.mirror.pose = mirror.pose;
-  scene.mirror.rim_mm = c.mirror.rim_mm;
   return scene;
 }
 
@@ -50,7 +28,7 @@ Compositor::Compositor(const Config& config, const VesselModel& model, Eigen::Ve
       model_(model),
       soi_(std::move(soi)),
       soi_radius_mm_(soi_radius_mm),
-      mirror_(mirrorStateFrom(config)),
+      mirror_(config.mirror),
       renderer_(renderer),
       wait_for_layer_(wait_for_layer),
       tracker_(tracker),
@@ -78,10 +56,10 @@ Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::op
   if (angulation->value.moving) {
     g.state = OverlayState::Stale;
     g.reason = "C-arm moving";
-  } else if (age_ms > config_.stale_after_ms) {
+  } else if (age_ms > config_.carm.stale_after_ms) {
     g.state = OverlayState::Stale;
     g.reason = "angulation " + std::to_string(static_cast<long>(age_ms)) + " ms old";
-  } else if (late_ms > config_.stale_after_ms) {
+  } else if (late_ms > config_.carm.stale_after_ms) {
     g.state = OverlayState::Stale;
     g.reason = "frame " + std::to_string(static_cast<long>(late_ms)) + " ms late";
   } else {
@@ -169,15 +147,14 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
     }
   }
 
-  OverlayStyle style;
+  OverlayStyle style = config_.overlay_style;
   style.cpu_layer = !layer_drawn;
   style.encoding = ms.encoding;
   style.roi_enabled = ms.roi_enabled;
-  style.roi_radius_mm = config_.overlay.roi_radius_mm;
-  style.roi_outside_factor = config_.overlay.roi_outside_factor;
-  style.line_px = config_.overlay.line_px;
-  style.mirror_enabled = config_.overlay.mirror;
-  style.mirror_circle = config_.mirror.circle;
+  // The ray caster's ROI and mirror shape, so both layers draw the same.
+  style.roi_radius_mm = config_.render.roi_radius_mm;
+  style.roi_outside_factor = config_.render.roi_outside_factor;
+  style.mirror_circle = config_.mirror_look.shape == MirrorShape::Circle;
   OverlayInput overlay;
   overlay.view = geometry.view ? &*geometry.view : nullptr;
   overlay.model = &model_;
@@ -240,14 +217,14 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   r["soi_model_mm"] = toJson(soi_);
   r["layer"] = layer_record;
   r["settings"] = {{"encoding", toString(ms.encoding)},
-                   {"compositing", config_.overlay.occlusive ? "occlusive" : "front-to-back"},
-                   {"occlusion_w", config_.overlay.occlusion_w},
-                   {"roi_radius_mm", config_.overlay.roi_radius_mm},
+                   {"compositing", config_.render.compositing == Compositing::Occlusive ? "occlusive" : "front-to-back"},
+                   {"occlusion_w", config_.render.occlusion_w},
+                   {"roi_radius_mm", config_.render.roi_radius_mm},
                    {"roi_enabled", ms.roi_enabled},
-                   {"mirror_shape", config_.mirror.circle ? "circle" : "rectangle"},
+                   {"mirror_shape", config_.mirror_look.shape == MirrorShape::Circle ? "circle" : "rectangle"},
                    {"mirror_half_size_mm", ms.half_size_mm},
-                   {"mirror_rim_mm", config_.mirror.rim_mm}};
-  r["roi_radius_mm"] = config_.overlay.roi_radius_mm;
+                   {"mirror_rim_mm", config_.mirror_look.rim_mm}};
+  r["roi_radius_mm"] = config_.render.roi_radius_mm;
   r["roi_enabled"] = ms.roi_enabled;
   r["encoding"] = toString(ms.encoding);
   r["overlay_state"] = toString(geometry.state);

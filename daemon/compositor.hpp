@@ -21,10 +21,8 @@
 
 namespace carmd {
 
-// The configuration's mirror at start, and the 3D layer's scene for a view, the
-// mirror's current state and the spot of interest (one place for both the live
-// compositor and `carmd render`).
-MirrorState mirrorStateFrom(const Config& config);
+// The 3D layer's scene for a view, the mirror's current state and the spot of
+// interest (one place for both the live compositor and `carmd render`).
 Scene sceneFrom(const Config& config, const CarmView& view, const MirrorState& state, const MirrorFrame& mirror,
                 const Eigen::Vector3d& soi);
 

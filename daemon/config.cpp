@@ -281,12 +281,21 @@ std::string_view defaultConfigToml() {
   return text;
 }
 
-std::vector<std::string> configKeys() {
+std::vector<ConfigKey> configKeys() {
   Config c;
   const Schema schema(c);
-  std::vector<std::string> keys;
-  for (const Option& o : schema.list().options()) keys.push_back(o.key());
+  std::vector<ConfigKey> keys;
+  for (const Option& o : schema.list().options())
+    keys.push_back({o.key(), o.doc, tomlValue(o.get()), o.kind, o.range, o.choices, o.count});
   return keys;
+}
+
+std::string configValue(const Config& config, const std::string& key) {
+  Config copy = config;  // the table binds members it may set; this one only reads
+  const Schema schema(copy);
+  const Option* o = schema.find(key);
+  if (!o) throw ConfigError(key + ": unknown key");
+  return tomlValue(o->get());
 }
 
 void setConfigValue(Config& config, const std::string& key, const std::string& toml_value,

@@ -129,17 +129,25 @@ struct RegistrationSettings {
   }
 };
 
+// A module's settings struct with some members set to the daemon's defaults.
+template <class T, class F>
+T daemonDefaults(F set) {
+  T t;
+  set(t);
+  return t;
+}
+
 // Every setting, held in the struct of the module that uses it. The initializers
 // here are the daemon's defaults where they differ from a module's own.
 struct Config {
   RunSettings run;
   Detector detector;  // cx, cy resolved from principal_point
   std::array<double, 2> principal_point = {-1.0, -1.0};  // negative: the image centre
-  Angulation angulation{.primary_deg = 30.0, .secondary_deg = 15.0};
+  Angulation angulation = daemonDefaults<Angulation>([](auto& a) { a.primary_deg = 30.0, a.secondary_deg = 15.0; });
   CarmSettings carm;
   sim::CarmMove move;
   sim::ScenarioParams sim;  // fluoro.bits is the detector's bits; fluoro.seed follows the seed
-  MirrorState mirror{.distance_mm = 35.0, .half_size_mm = 16.0};
+  MirrorState mirror = daemonDefaults<MirrorState>([](auto& m) { m.distance_mm = 35.0, m.half_size_mm = 16.0; });
   MirrorSpec mirror_look;  // shape and rim; enabled and pose follow the controller
   sim::MirrorScript mirror_script;
   OverlaySettings overlay;
@@ -147,12 +155,14 @@ struct Config {
   OverlayStyle overlay_style;  // the CPU overlay's line width and mirror switch
   int egl_device = -1;
   InputSettings input;
-  drivers::V4l2CaptureOptions capture{.device = "/dev/video0"};  // size: the detector's
-  drivers::SerialAngulationConfig serial{.device_path = "/dev/ttyUSB0"};
-  drivers::UdpAngulationConfig udp{.port = 5005};
+  // Size: the detector's.
+  drivers::V4l2CaptureOptions capture = daemonDefaults<drivers::V4l2CaptureOptions>([](auto& o) { o.device = "/dev/video0"; });
+  drivers::SerialAngulationConfig serial =
+      daemonDefaults<drivers::SerialAngulationConfig>([](auto& o) { o.device_path = "/dev/ttyUSB0"; });
+  drivers::UdpAngulationConfig udp = daemonDefaults<drivers::UdpAngulationConfig>([](auto& o) { o.port = 5005; });
   drivers::V4l2OutputOptions v4l2_output;  // size and rate: the input's
   DisplayOutput display = DisplayOutput::None;
-  DisplayOptions display_options{.width = 1024, .height = 1024};
+  DisplayOptions display_options = daemonDefaults<DisplayOptions>([](auto& o) { o.width = o.height = 1024; });
   TrackerParams tracker;
   RegistrationSettings registration;
 };
@@ -160,9 +170,23 @@ struct Config {
 // What `carmd config` prints: every key with its default and doc, from the table.
 std::string_view defaultConfigToml();
 
-// Every key the table binds ("section.name"), in the printed order: what --set
-// (and any later surface that sets a key) accepts.
-std::vector<std::string> configKeys();
+// One key the table binds, as a surface that lists or sets keys shows it.
+struct ConfigKey {
+  std::string key;  // "section.name"
+  std::string doc;
+  std::string default_value;  // TOML text
+  OptionKind kind = OptionKind::Bool;
+  Range range;
+  std::vector<std::string> choices;
+  std::size_t count = 0;  // Numbers
+};
+
+// Every key the table binds, in the printed order: what --set (and any later
+// surface that sets a key) accepts.
+std::vector<ConfigKey> configKeys();
+
+// A key's current value as TOML text. Throws ConfigError for an unknown key.
+std::string configValue(const Config& config, const std::string& key);
 
 // Sets one key from its TOML value text (e.g. ("sim.seed", "3")) with the file's
 // checks and messages, `origin` naming where it came from. Throws ConfigError.

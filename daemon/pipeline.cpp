@@ -29,34 +29,7 @@
 #include <functional>
 
 namespace carmd {
-sim::ScenarioParams scenarioParams(const Config& c) {
-  sim::ScenarioParams p;
-  p.phantom.seed = static_cast<std::uint64_t>(c.sim.seed);
-  p.phantom.generations = c.sim.generations;
-  p.phantom.aneurysm_radius_mm = c.sim.aneurysm_radius_mm;
-  p.volume_dim = c.sim.volume_dim;
-  p.voxel_mm = c.sim.voxel_mm;
-  p.fluoro.bits = c.bits;
-  p.fluoro.photons_per_pixel = c.sim.photons_per_pixel;
-  p.fluoro.electronic_noise = c.sim.electronic_noise;
-  p.fluoro.shutter_radius_frac = c.sim.shutter_radius;
-  p.fluoro.seed = static_cast<std::uint64_t>(c.sim.seed) * 7919u + 11u;
-  return p;
-}
-
 namespace {
-
-sim::AngulationTrajectory trajectory(const Config& c) {
-  sim::AngulationTrajectory t;
-  t.from = c.angulation;
-  t.to = c.angulation;
-  t.to.primary_deg = c.move.primary_deg;
-  t.to.secondary_deg = c.move.secondary_deg;
-  t.moves = c.move.enabled;
-  t.start_s = c.move.start_s;
-  t.duration_s = c.move.duration_s;
-  return t;
-}
 
 Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) {
   const Eigen::Vector3d centroid = model.centroid();
@@ -117,13 +90,8 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
   EventQueue<MirrorInput> inputs;
 
   std::unique_ptr<RegistrationTracker> tracker;
-  if (config.registration.tracking) {
-    TrackerParams tp;
-    tp.min_vessel_fraction = config.registration.min_vessel_fraction;
-    tp.max_from_machine_deg = config.registration.max_from_machine_deg;
-    tp.max_from_machine_mm = config.registration.max_from_machine_mm;
-    tracker = std::make_unique<RegistrationTracker>(model, world.machine_pose, tp);
-  }
+  if (config.registration.tracking)
+    tracker = std::make_unique<RegistrationTracker>(model, world.machine_pose, config.tracker);
   Compositor compositor(config, model, world.soi, world.soi_radius_mm, renderer, step, tracker.get(),
                         world.machine_pose);
 
@@ -211,7 +179,7 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
   if (sinks.device_summary) summary["devices"] = sinks.device_summary();
   if (sinks.display) {
     const DisplayCounters dc = sinks.display->counters();
-    summary["display"] = {{"kind", config.output.display},  {"state", toString(sinks.display->state())},
+    summary["display"] = {{"kind", toString(config.display)},  {"state", toString(sinks.display->state())},
                           {"reason", sinks.display->stateReason()}, {"accepted", dc.accepted},
                           {"presented", dc.presented},       {"superseded", dc.superseded},
                           {"rejected", dc.rejected}};
@@ -273,37 +241,26 @@ PipelineWorld worldOf(const VesselModel& model, const Eigen::Matrix4d& pose) {
 
 // The composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
 std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
-  if (config.output.v4l2_device.empty()) return nullptr;
-  drivers::V4l2OutputOptions out;
-  out.device = config.output.v4l2_device;
+  if (config.v4l2_output.device.empty()) return nullptr;
+  drivers::V4l2OutputOptions out = config.v4l2_output;
   out.width = config.detector.width;
   out.height = config.detector.height;
-  out.format = *drivers::parseOutputPixelFormat(config.output.v4l2_format);
-  out.fps = config.input.v4l2_fps;
+  out.fps = config.capture.fps;
   return std::make_unique<drivers::V4l2OutputSink>(out);
 }
 
 // The configured display: a window for the bench or the KMS screen for the kiosk.
 std::unique_ptr<DisplaySink> openDisplaySink(const Config& config) {
-  if (config.output.display == "none") return nullptr;
-  DisplayOptions d;
-  d.kind = config.output.display;
-  d.drm_device = config.output.drm_device;
-  d.connector = config.output.connector;
-  d.width = config.output.window_width;
-  d.height = config.output.window_height;
-  d.fullscreen = config.output.fullscreen;
+  if (config.display == DisplayOutput::None) return nullptr;
+  DisplayOptions d = config.display_options;
+  d.kind = std::string(toString(config.display));
   return openDisplay(d);
 }
 
 nlohmann::json outputSummary(const Config& config, const drivers::V4l2OutputSink& sink) {
   const drivers::OutputCounters oc = sink.counters();
-  return {{"device", config.output.v4l2_device}, {"submitted", oc.submitted}, {"written", oc.written},
+  return {{"device", config.v4l2_output.device}, {"submitted", oc.submitted}, {"written", oc.written},
           {"superseded", oc.superseded},         {"not_ready", oc.not_ready}, {"errors", oc.errors}};
-}
-
-sim::MirrorScript mirrorScript(const Config& c) {
-  return {c.mirror.input_hz, c.mirror.azimuth_amplitude_deg, c.mirror.elevation_amplitude_deg, c.mirror.period_s};
 }
 
 }  // namespace
@@ -315,9 +272,9 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   // world is built, so a refusal or a failed start leaves nothing (and no old run lost).
   if (options.record_dir) Recorder::checkTarget(*options.record_dir, options.overwrite);
 
-  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.seed,
+  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.phantom.seed,
                config.sim.volume_dim, config.sim.voxel_mm);
-  const sim::Scenario scenario = sim::buildScenario(scenarioParams(config), -config.angulation.table_mm);
+  const sim::Scenario scenario = sim::buildScenario(config.sim, -config.angulation.table_mm);
   PipelineWorld world;
   world.model = options.model ? &*options.model : &scenario.model;
   // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
@@ -332,17 +289,17 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   // The 3D layer service owns its EGL context on its own thread. No usable EGL
   // device is a clear error (exit code 1) before anything is recorded.
   std::unique_ptr<LayerRenderer> renderer;
-  if (config.overlay.gl)
+  if (config.overlay.renderer == OverlayRenderer::Gl)
     renderer = makeRenderer(config, options.volume ? *options.volume : scenario.volume, options.volume.has_value());
 
   // Trace the start view's rays now, so the first frame is not late by that work.
   scenario.fluoro->lineIntegrals(makeCarmView(config.angulation, config.detector));
 
   PacerChoice pacing = makePacing(config.run.pacing == Pacing::Step);
-  sim::SimFrameSource frame_source(*scenario.fluoro, trajectory(config), config.detector, config.sim.fps,
-                                   *pacing.pacer);
-  sim::SimAngulationSource carm_source(trajectory(config), config.carm_update_hz, *pacing.pacer);
-  sim::SimMirrorInputSource input_source(mirrorScript(config), *pacing.pacer);
+  const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
+  sim::SimFrameSource frame_source(*scenario.fluoro, trajectory, config.detector, config.sim.fps, *pacing.pacer);
+  sim::SimAngulationSource carm_source(trajectory, config.carm.update_hz, *pacing.pacer);
+  sim::SimMirrorInputSource input_source(config.mirror_script, *pacing.pacer);
   const TimeNs frame_period = periodFromRateNs(config.sim.fps);
   PipelineSources sources{&frame_source, &carm_source, &input_source,
                           [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; }};
@@ -361,48 +318,36 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   const PipelineWorld world = worldOf(*options.model, Eigen::Matrix4d::Identity());
 
   std::unique_ptr<LayerRenderer> renderer;
-  if (config.overlay.gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
+  if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
 
-  drivers::V4l2CaptureOptions capture;
-  capture.device = config.input.v4l2_device;
+  drivers::V4l2CaptureOptions capture = config.capture;
   capture.width = config.detector.width;
   capture.height = config.detector.height;
-  capture.fps = config.input.v4l2_fps;
-  capture.buffers = config.input.v4l2_buffers;
-  capture.no_signal_after_intervals = config.input.no_signal_after_frames;
-  capture.formats.clear();
-  for (const std::string& f : config.input.v4l2_formats) capture.formats.push_back(*drivers::parseCapturePixelFormat(f));
   drivers::V4l2CaptureSource frame_source(capture);
   spdlog::info("frames: {}", frame_source.name());
 
-  drivers::AngulationLinkOptions link;
-  link.stale_after_ns = static_cast<TimeNs>(config.stale_after_ms * kNsPerMs);
   std::unique_ptr<drivers::AngulationLinkSource> carm_source;
-  if (config.input.angulation == "udp") {
-    drivers::UdpAngulationConfig udp;
-    udp.bind_address = config.input.udp_bind;
-    udp.port = static_cast<std::uint16_t>(config.input.udp_port);
-    udp.link = link;
+  if (config.input.angulation == AngulationInput::Udp) {
+    drivers::UdpAngulationConfig udp = config.udp;
+    udp.link.stale_after_ns = config.carm.staleAfterNs();
     carm_source = std::make_unique<drivers::UdpAngulationSource>(udp);
   } else {
-    drivers::SerialAngulationConfig serial;
-    serial.device_path = config.input.serial_device;
-    serial.baud = config.input.serial_baud;
-    serial.link = link;
+    drivers::SerialAngulationConfig serial = config.serial;
+    serial.link.stale_after_ns = config.carm.staleAfterNs();
     carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
   }
 
   RealTimePacer pacer;
   std::unique_ptr<Source<MirrorInput>> input_source;
   drivers::HidMirrorSource* hid = nullptr;
-  if (config.input.mirror == "hid") {
+  if (config.input.mirror == MirrorInputKind::Hid) {
     drivers::HidSourceConfig hc;
     hc.selector = drivers::HidSelector::parse(config.input.hid_device);
     auto source = std::make_unique<drivers::HidMirrorSource>(hc);
     hid = source.get();
     input_source = std::move(source);
-  } else if (config.input.mirror == "script") {
-    input_source = std::make_unique<sim::SimMirrorInputSource>(mirrorScript(config), pacer);
+  } else if (config.input.mirror == MirrorInputKind::Script) {
+    input_source = std::make_unique<sim::SimMirrorInputSource>(config.mirror_script, pacer);
   } else {
     input_source = std::make_unique<IdleSource<MirrorInput>>("no mirror input");
   }
@@ -443,19 +388,19 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   auto run = std::make_shared<const drivers::XaRun>(std::move(recorded));
   Config& config = options.config;
   config.detector = run->detector;  // the recording's own geometry, not the configured grabber's
-  config.bits = run->frames.front().bits;
+  config.sim.fluoro.bits = run->frames.front().bits;
   if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
 
   PipelineWorld world = worldOf(*replay.model, replay.pose);
 
   std::unique_ptr<LayerRenderer> renderer;
-  if (config.overlay.gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
+  if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) renderer = makeRenderer(config, *options.volume, true);
 
   PacerChoice pacing = makePacing(config.run.pacing == Pacing::Step);
   const auto frames = static_cast<std::uint64_t>(config.run.frames);
   drivers::XaReplayFrameSource frame_source(run, *pacing.pacer, frames);
   drivers::XaReplayAngulationSource carm_source(run, *pacing.pacer, frames);
-  sim::SimMirrorInputSource input_source(mirrorScript(config), *pacing.pacer);
+  sim::SimMirrorInputSource input_source(config.mirror_script, *pacing.pacer);
   PipelineSources sources{&frame_source, &carm_source, &input_source,
                           [run](std::uint64_t k) { return drivers::replayTime(*run, k); }};
   std::unique_ptr<drivers::V4l2OutputSink> v4l2_out = openV4l2Output(config);

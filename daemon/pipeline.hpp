@@ -23,9 +23,6 @@ struct RunOptions {
   std::optional<Volume> volume;
 };
 
-// The simulated world a configuration describes.
-sim::ScenarioParams scenarioParams(const Config& config);
-
 // Runs until config.run.frames output frames, the sources end, or `stop` is set
 // (SIGINT/SIGTERM). Returns the process exit code.
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop);
