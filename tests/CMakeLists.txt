@@ -20,6 +20,12 @@ target_link_libraries(carmd_unit_tests PRIVATE carmd_core carmd_sim carmd_render
 target_compile_definitions(carmd_unit_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_unit_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
 
+# The settings table: the default file, every key through --set, file/line/key errors.
+add_executable(carmd_config_tests test_config.cpp)
+target_link_libraries(carmd_config_tests PRIVATE carmd_daemon GTest::gtest_main)
+target_compile_definitions(carmd_config_tests PRIVATE CARMD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gtest_discover_tests(carmd_config_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
 # The renderer on this machine's EGL/OpenGL (Mesa llvmpipe without a GPU).
 add_executable(carmd_render_tests test_render.cpp)
 target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_render GTest::gtest_main)
