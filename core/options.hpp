@@ -71,14 +71,16 @@ struct OptionSection {
 class OptionList {
  public:
   // The fields named after this belong to section `name`, documented by `doc`.
-  void section(std::string name, std::string doc = {}) {
+  OptionList& section(std::string name, std::string doc = {}) {
     current_ = name;
     sections_.push_back({std::move(name), std::move(doc)});
+    return *this;
   }
-  // Every field a struct describes, into the current section.
-  template <class S>
-  void fields(S& s) {
-    s.visitFields(*this);
+  // Every field the structs describe, in order, into the current section.
+  template <class... S>
+  OptionList& fields(S&... s) {
+    (s.visitFields(*this), ...);
+    return *this;
   }
 
   void field(std::string_view name, bool& m, std::string_view doc) {

@@ -20,53 +20,33 @@ constexpr Choice<DisplayOutput> kDisplayOutputs[] = {
 // those whose TOML shape needs the daemon (principal point, bits).
 OptionList describe(Config& c) {
   OptionList v;
-  v.section("run");
-  v.fields(c.run);
-  v.section("detector");
-  v.fields(c.detector);
+  v.section("run").fields(c.run);
+  v.section("detector").fields(c.detector);
   v.field("principal_point", std::array{&c.principal_point[0], &c.principal_point[1]},
           "[column, row] of the central ray; negative: the image centre", Range{-1, 8192});
   v.field("bits", c.sim.fluoro.bits, "8..16 significant bits per pixel of the frames", Range{8, 16});
-  v.section("carm");
-  v.fields(c.angulation);
-  v.fields(c.carm);
-  v.section("carm.move", "optional simulated C-arm motion (the overlay is stale while moving)");
-  v.fields(c.move);
-  v.section("sim");
-  v.fields(c.sim);
-  v.section("mirror");
-  v.fields(c.mirror_look);
-  v.fields(c.mirror);
-  v.fields(c.mirror_script);
-  v.section("overlay");
-  v.fields(c.overlay);
+  v.section("carm").fields(c.angulation, c.carm);
+  v.section("carm.move", "optional simulated C-arm motion (the overlay is stale while moving)").fields(c.move);
+  v.section("sim").fields(c.sim);
+  v.section("mirror").fields(c.mirror_look, c.mirror, c.mirror_script);
+  v.section("overlay").fields(c.overlay);
   c.mirror.visitOverlayFields(v);
-  v.fields(c.render);
-  v.fields(c.overlay_style);
-  v.section("input", "the suite's devices (carmd run without --sim)");
-  v.fields(c.input);
-  v.section("input.v4l2");
-  v.fields(c.capture);
-  v.section("input.serial");
-  v.fields(c.serial);
-  v.section("input.udp");
-  v.fields(c.udp);
-  v.section("input.hid");
-  v.field("device", c.input.hid_device,
-          "\"VID:PID\", \"VID:PID@page:usage\", \"usage=page:usage\", \"/dev/hidrawN\" or \"any\"");
-  v.section("output.v4l2");
-  v.fields(c.v4l2_output);
-  v.section("output.display");
-  v.field("kind", c.display,
-          "\"window\" (X11, the bench), \"kms\" (fullscreen on DRM/KMS, the kiosk: no X server) or \"none\"",
-          kDisplayOutputs);
+  v.fields(c.render, c.overlay_style);
+  v.section("input", "the suite's devices (carmd run without --sim)").fields(c.input);
+  v.section("input.v4l2").fields(c.capture);
+  v.section("input.serial").fields(c.serial);
+  v.section("input.udp").fields(c.udp);
+  v.section("input.hid").field("device", c.input.hid_device,
+                               "\"VID:PID\", \"VID:PID@page:usage\", \"usage=page:usage\", \"/dev/hidrawN\" or \"any\"");
+  v.section("output.v4l2").fields(c.v4l2_output);
+  v.section("output.display")
+      .field("kind", c.display,
+             "\"window\" (X11, the bench), \"kms\" (fullscreen on DRM/KMS, the kiosk: no X server) or \"none\"",
+             kDisplayOutputs);
   v.fields(c.display_options);
-  v.section("registration");
-  v.fields(c.registration);
-  v.fields(c.tracker);
-  v.section("render");
-  v.field("egl_device", c.egl_device, "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works",
-          Range{-1, 64});
+  v.section("registration").fields(c.registration, c.tracker);
+  v.section("render").field("egl_device", c.egl_device,
+                            "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works", Range{-1, 64});
   return v;
 }
 

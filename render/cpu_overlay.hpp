@@ -11,6 +11,7 @@
 #include "core/mirror_controller.hpp"
 #include "core/options.hpp"
 #include "core/vessel_model.hpp"
+#include "render/raycast_scene.hpp"
 
 namespace carmd {
 
@@ -25,8 +26,9 @@ const char* toString(OverlayState s);
 struct OverlayStyle {
   DepthEncoding encoding = DepthEncoding::RGB;
   bool roi_enabled = true;
-  double roi_radius_mm = 30.0;
-  double roi_outside_factor = 0.25;  // colour and opacity kept outside the ROI
+  // The ray caster's ROI, so that both layers draw the same sphere.
+  double roi_radius_mm = RenderSettings{}.roi_radius_mm;
+  double roi_outside_factor = RenderSettings{}.roi_outside_factor;  // colour and opacity kept outside the ROI
   int line_px = 2;
   bool mirror_enabled = true;
   bool mirror_circle = false;  // circular mirror (half_size_mm.x() is its radius)
