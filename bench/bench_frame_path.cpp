@@ -27,7 +27,7 @@ int benchFramePath(const BenchFramePathFlags& flags) {
   // Same field of view at any size: scale the pixel pitch.
   const double spacing = 0.3 * 512.0 / flags.size;
   config.detector = Detector::centered(flags.size, flags.size, spacing);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(config), Eigen::Vector3d::Zero());
+  const sim::Scenario world = sim::buildScenario(config.sim, Eigen::Vector3d::Zero());
   const Eigen::Vector3d soi = world.model.spots_of_interest.front();
 
   Frame frame;
@@ -36,7 +36,7 @@ int benchFramePath(const BenchFramePathFlags& flags) {
 
   auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer) {
     Config c = config;
-    c.overlay.mirror = mirror_on;
+    c.overlay_style.mirror_enabled = mirror_on;
     Compositor compositor(c, world.model, soi, world.model.spot_radii_mm.front(), renderer, false);
     if (renderer) {  // a first layer exists before timing, as in a running daemon
       compositor.compose(frame, angulation, {}, frame.t_capture_ns);

@@ -28,7 +28,7 @@ int benchRender(const BenchRenderFlags& flags) {
   json cases = json::array();
   for (const int dim : flags.quick ? std::vector<int>{256} : std::vector<int>{256, 512}) {
     // The same phantom in a 128 mm cube: 0.5 mm voxels at 256^3, 0.25 mm at 512^3.
-    sim::ScenarioParams params = scenarioParams(config);
+    sim::ScenarioParams params = config.sim;
     const sim::VesselPhantom phantom = sim::generatePhantom(params.phantom, Eigen::Vector3d::Zero());
     const Volume volume = sim::voxelize(phantom, 128.0 / dim, Eigen::Vector3d::Zero(), dim);
     size_t occupied = 0;

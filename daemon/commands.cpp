@@ -107,13 +107,7 @@ int commandSimAngulation(const std::optional<std::string>& udp, const std::optio
                          const std::atomic<bool>& stop) {
   if (udp.has_value() == serial.has_value()) throw UsageError("sim angulation: give exactly one of --udp or --serial");
   const Config config = loadConfig(config_path);
-  sim::AngulationTrajectory trajectory;
-  trajectory.from = trajectory.to = config.angulation;
-  trajectory.to.primary_deg = config.move.primary_deg;
-  trajectory.to.secondary_deg = config.move.secondary_deg;
-  trajectory.moves = config.move.enabled;
-  trajectory.start_s = config.move.start_s;
-  trajectory.duration_s = config.move.duration_s;
+  const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
 
   std::unique_ptr<drivers::AngulationSender> sender;
   if (udp) {
@@ -172,7 +166,7 @@ int commandRender(const RenderFlags& f) {
   config.detector = Detector::centered(f.size, f.size, 0.3 * 512.0 / f.size);
   const CarmView view = makeCarmView(config.angulation, config.detector);
 
-  const MirrorState ms = mirrorStateFrom(config);
+  const MirrorState& ms = config.mirror;
   Scene scene = sceneFrom(config, view, ms, MirrorController(ms).frame(view, soi), soi);
   scene.mirror.enabled = scene.mirror.enabled && !f.no_mirror;
 
@@ -280,7 +274,7 @@ int commandSimExport(const ExportFlags& f) {
   std::vector<std::pair<std::string, std::string>> o;
   if (f.seed) o.emplace_back("sim.seed", std::to_string(*f.seed));
   const Config c = loadConfig(f.config_path, o);
-  const sim::Scenario world = sim::buildScenario(scenarioParams(c), -c.angulation.table_mm);
+  const sim::Scenario world = sim::buildScenario(c.sim, -c.angulation.table_mm);
   const std::filesystem::path dir(f.dir);
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);
@@ -293,7 +287,7 @@ int commandSimExport(const ExportFlags& f) {
   for (const auto& p : world.model.points) cl["points"].push_back(vec(p));
   for (const auto& [a, b] : world.model.segments) cl["segments"].push_back({a, b});
   for (const auto& p : world.model.spots_of_interest) cl["spots_of_interest"].push_back(vec(p));
-  json truth = {{"seed", c.sim.seed}, {"aneurysms", json::array()}};
+  json truth = {{"seed", c.sim.phantom.seed}, {"aneurysms", json::array()}};
   for (const auto& a : world.phantom.aneurysms)
     truth["aneurysms"].push_back({{"center_mm", vec(a.center)}, {"radius_mm", a.radius_mm}, {"node", a.node}});
   for (const auto& [name, doc] : {std::pair{"centerlines.json", cl}, std::pair{"truth.json", truth}}) {

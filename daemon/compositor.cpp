@@ -4,37 +4,15 @@
 
 namespace carmd {
 
-MirrorState mirrorStateFrom(const Config& c) {
-  MirrorState s;
-  s.distance_mm = c.mirror.distance_mm;
-  s.half_size_mm = c.mirror.half_size_mm;
-  s.azimuth_deg = c.mirror.azimuth_deg;
-  s.elevation_deg = c.mirror.elevation_deg;
-  s.encoding = c.overlay.encoding;
-  s.roi_enabled = c.overlay.roi;
-  return s;
-}
-
 Scene sceneFrom(const Config& c, const CarmView& view, const MirrorState& ms, const MirrorFrame& mirror,
                 const Eigen::Vector3d& soi) {
-  Scene scene{view, {}, {}};
+  Scene scene{view, c.render, c.mirror_look};
   RenderSettings& s = scene.settings;
   s.encoding = ms.encoding;
-  s.compositing = c.overlay.occlusive ? Compositing::Occlusive : Compositing::FrontToBack;
-  s.occlusion_w = c.overlay.occlusion_w;
-  s.threshold = c.overlay.threshold;
-  s.opacity_per_mm = c.overlay.opacity_per_mm;
-  s.contour_exponent = c.overlay.contour_exponent;
-  s.step_mm = c.overlay.step_mm;
-  s.depth_fade = c.overlay.depth_fade;
   s.roi_enabled = ms.roi_enabled;
   s.roi_center = soi;  // the mirror's ROI defines the overlay's (§2.5)
-  s.roi_radius_mm = c.overlay.roi_radius_mm;
-  s.roi_outside_factor = c.overlay.roi_outside_factor;
-  scene.mirror.enabled = c.overlay.mirror && mirror.valid;
-  scene.mirror.shape = c.mirror.circle ? MirrorShape::Circle : MirrorShape::Rectangle;
+  scene.mirror.enabled = c.overlay_style.mirror_enabled && mirror.valid;
   scene.mirror.pose = mirror.pose;
-  scene.mirror.rim_mm = c.mirror.rim_mm;
   return scene;
 }
 
@@ -45,7 +23,7 @@ Compositor::Compositor(const Config& config, const VesselModel& model, Eigen::Ve
       model_(model),
       soi_(std::move(soi)),
       soi_radius_mm_(soi_radius_mm),
-      mirror_(mirrorStateFrom(config)),
+      mirror_(config.mirror),
       renderer_(renderer),
       wait_for_layer_(wait_for_layer),
       tracker_(tracker),
@@ -73,10 +51,10 @@ Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::op
   if (angulation->value.moving) {
     g.state = OverlayState::Stale;
     g.reason = "C-arm moving";
-  } else if (age_ms > config_.stale_after_ms) {
+  } else if (age_ms > config_.carm.stale_after_ms) {
     g.state = OverlayState::Stale;
     g.reason = "angulation " + std::to_string(static_cast<long>(age_ms)) + " ms old";
-  } else if (late_ms > config_.stale_after_ms) {
+  } else if (late_ms > config_.carm.stale_after_ms) {
     g.state = OverlayState::Stale;
     g.reason = "frame " + std::to_string(static_cast<long>(late_ms)) + " ms late";
   } else {
@@ -147,15 +125,14 @@ Compositor::LayerOutcome Compositor::drawLayer(cv::Mat& bgr, const Geometry& geo
 OverlayAnnotations Compositor::drawAnnotations(cv::Mat& bgr, const FrameRecord& record,
                                                const LayerOutcome& layer) const {
   const MirrorState& ms = mirror_.state();
-  OverlayStyle style;
+  OverlayStyle style = config_.overlay_style;
   style.cpu_layer = !layer.drawn;
   style.encoding = ms.encoding;
   style.roi_enabled = ms.roi_enabled;
-  style.roi_radius_mm = config_.overlay.roi_radius_mm;
-  style.roi_outside_factor = config_.overlay.roi_outside_factor;
-  style.line_px = config_.overlay.line_px;
-  style.mirror_enabled = config_.overlay.mirror;
-  style.mirror_circle = config_.mirror.circle;
+  // The ray caster's ROI and mirror shape, so both layers draw the same.
+  style.roi_radius_mm = config_.render.roi_radius_mm;
+  style.roi_outside_factor = config_.render.roi_outside_factor;
+  style.mirror_circle = config_.mirror_look.shape == MirrorShape::Circle;
   OverlayInput overlay;
   overlay.view = record.view ? &*record.view : nullptr;
   overlay.model = &model_;
@@ -179,13 +156,13 @@ DrawSettings Compositor::drawSettings() const {
   const MirrorState& ms = mirror_.state();
   DrawSettings s;
   s.encoding = ms.encoding;
-  s.occlusive = config_.overlay.occlusive;
-  s.occlusion_w = config_.overlay.occlusion_w;
+  s.occlusive = config_.render.compositing == Compositing::Occlusive;
+  s.occlusion_w = config_.render.occlusion_w;
   s.roi_enabled = ms.roi_enabled;
-  s.roi_radius_mm = config_.overlay.roi_radius_mm;
-  s.mirror_circle = config_.mirror.circle;
+  s.roi_radius_mm = config_.render.roi_radius_mm;
+  s.mirror_circle = config_.mirror_look.shape == MirrorShape::Circle;
   s.mirror_half_size_mm = ms.half_size_mm;
-  s.mirror_rim_mm = config_.mirror.rim_mm;
+  s.mirror_rim_mm = config_.mirror_look.rim_mm;
   return s;
 }
 

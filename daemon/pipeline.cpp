@@ -56,13 +56,8 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   EventQueue<MirrorInput> inputs;
 
   std::unique_ptr<RegistrationTracker> tracker;
-  if (config.registration.tracking) {
-    TrackerParams tp;
-    tp.min_vessel_fraction = config.registration.min_vessel_fraction;
-    tp.max_from_machine_deg = config.registration.max_from_machine_deg;
-    tp.max_from_machine_mm = config.registration.max_from_machine_mm;
-    tracker = std::make_unique<RegistrationTracker>(model, p.world.machine_pose, tp);
-  }
+  if (config.registration.tracking)
+    tracker = std::make_unique<RegistrationTracker>(model, p.world.machine_pose, config.tracker);
   Compositor compositor(config, model, p.world.soi, p.world.soi_radius_mm, p.renderer.get(), step, tracker.get(),
                         p.world.machine_pose);
 

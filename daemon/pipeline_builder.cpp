@@ -31,26 +31,19 @@ namespace {
 
 // The composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
 std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
-  if (config.output.v4l2_device.empty()) return nullptr;
-  drivers::V4l2OutputOptions out;
-  out.device = config.output.v4l2_device;
+  if (config.v4l2_output.device.empty()) return nullptr;
+  drivers::V4l2OutputOptions out = config.v4l2_output;
   out.width = config.detector.width;
   out.height = config.detector.height;
-  out.format = *drivers::parseOutputPixelFormat(config.output.v4l2_format);
-  out.fps = config.input.v4l2_fps;
+  out.fps = config.capture.fps;
   return std::make_unique<drivers::V4l2OutputSink>(out);
 }
 
 // The configured display: a window for the bench or the KMS screen for the kiosk.
 std::unique_ptr<DisplaySink> openDisplaySink(const Config& config) {
-  if (config.output.display == "none") return nullptr;
-  DisplayOptions d;
-  d.kind = config.output.display;
-  d.drm_device = config.output.drm_device;
-  d.connector = config.output.connector;
-  d.width = config.output.window_width;
-  d.height = config.output.window_height;
-  d.fullscreen = config.output.fullscreen;
+  if (config.display == DisplayOutput::None) return nullptr;
+  DisplayOptions d = config.display_options;
+  d.kind = std::string(toString(config.display));
   return openDisplay(d);
 }
 
@@ -72,10 +65,6 @@ DeviceStatus statusOf(const DisplaySink& display) {
                                                       : DeviceState::Lost;
   s.reason = display.stateReason();
   return s;
-}
-
-sim::MirrorScript mirrorScript(const Config& c) {
-  return {c.mirror.input_hz, c.mirror.azimuth_amplitude_deg, c.mirror.elevation_amplitude_deg, c.mirror.period_s};
 }
 
 }  // namespace
@@ -145,7 +134,7 @@ PipelineBuilder& PipelineBuilder::inputs(std::unique_ptr<Source<MirrorInput>> so
 }
 
 PipelineBuilder& PipelineBuilder::scriptedInputs() {
-  return inputs(std::make_unique<sim::SimMirrorInputSource>(mirrorScript(options_.config), pacer()));
+  return inputs(std::make_unique<sim::SimMirrorInputSource>(options_.config.mirror_script, pacer()));
 }
 
 PipelineBuilder& PipelineBuilder::device(DeviceReport report) {

@@ -19,34 +19,7 @@
 
 namespace carmd {
 
-sim::ScenarioParams scenarioParams(const Config& c) {
-  sim::ScenarioParams p;
-  p.phantom.seed = static_cast<std::uint64_t>(c.sim.seed);
-  p.phantom.generations = c.sim.generations;
-  p.phantom.aneurysm_radius_mm = c.sim.aneurysm_radius_mm;
-  p.volume_dim = c.sim.volume_dim;
-  p.voxel_mm = c.sim.voxel_mm;
-  p.fluoro.bits = c.bits;
-  p.fluoro.photons_per_pixel = c.sim.photons_per_pixel;
-  p.fluoro.electronic_noise = c.sim.electronic_noise;
-  p.fluoro.shutter_radius_frac = c.sim.shutter_radius;
-  p.fluoro.seed = static_cast<std::uint64_t>(c.sim.seed) * 7919u + 11u;
-  return p;
-}
-
 namespace {
-
-sim::AngulationTrajectory trajectory(const Config& c) {
-  sim::AngulationTrajectory t;
-  t.from = c.angulation;
-  t.to = c.angulation;
-  t.to.primary_deg = c.move.primary_deg;
-  t.to.secondary_deg = c.move.secondary_deg;
-  t.moves = c.move.enabled;
-  t.start_s = c.move.start_s;
-  t.duration_s = c.move.duration_s;
-  return t;
-}
 
 // The stored (machine-based) model pose of a simulated run: identity, the
 // simulator's truth, unless the configuration displaces it so that tracking has
@@ -78,17 +51,17 @@ DeviceStatus statusOf(const drivers::V4l2CaptureSource& capture) {
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   const Config& config = options.config;
   PipelineBuilder build(options);
-  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.seed,
+  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.phantom.seed,
                config.sim.volume_dim, config.sim.voxel_mm);
   auto scenario = std::make_shared<const sim::Scenario>(
-      sim::buildScenario(scenarioParams(config), -config.angulation.table_mm));
+      sim::buildScenario(config.sim, -config.angulation.table_mm));
   build.keep(scenario);
   // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
   const VesselModel& model = options.model ? *options.model : scenario->model;
   if (model.spots_of_interest.empty() && scenario->model.spots_of_interest.empty())
     throw std::runtime_error("no spot of interest: the phantom has no aneurysm");
   build.world(model, simulatedMachinePose(config, model), &scenario->model);
-  if (config.overlay.gl)
+  if (config.overlay.renderer == OverlayRenderer::Gl)
     build.renderer(options.volume ? *options.volume : scenario->volume, options.volume.has_value());
 
   // Trace the start view's rays now, so the first frame is not late by that work.
@@ -96,10 +69,11 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
 
   build.pacing(config.run.pacing == Pacing::Step);
   const TimeNs frame_period = periodFromRateNs(config.sim.fps);
-  build.frames(std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory(config), config.detector,
+  const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
+  build.frames(std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory, config.detector,
                                                      config.sim.fps, build.pacer()),
                [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
-  build.angulation(std::make_unique<sim::SimAngulationSource>(trajectory(config), config.carm_update_hz, build.pacer()));
+  build.angulation(std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer()));
   build.scriptedInputs();
   build.summary({{"source", "simulator"}});
   Pipeline pipeline = build.build();
@@ -112,18 +86,12 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   if (config.run.pacing == Pacing::Step) throw UsageError("run: step pacing is for the simulator and replay only");
   PipelineBuilder build(options);
   build.world(*options.model, Eigen::Matrix4d::Identity());
-  if (config.overlay.gl && options.volume) build.renderer(*options.volume, true);
+  if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) build.renderer(*options.volume, true);
   build.pacing(false);
 
-  drivers::V4l2CaptureOptions capture;
-  capture.device = config.input.v4l2_device;
+  drivers::V4l2CaptureOptions capture = config.capture;
   capture.width = config.detector.width;
   capture.height = config.detector.height;
-  capture.fps = config.input.v4l2_fps;
-  capture.buffers = config.input.v4l2_buffers;
-  capture.no_signal_after_intervals = config.input.no_signal_after_frames;
-  capture.formats.clear();
-  for (const std::string& f : config.input.v4l2_formats) capture.formats.push_back(*drivers::parseCapturePixelFormat(f));
   auto frame_source = std::make_unique<drivers::V4l2CaptureSource>(capture);
   spdlog::info("frames: {}", frame_source->name());
   const drivers::V4l2CaptureSource* grabber = frame_source.get();
@@ -135,20 +103,14 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
                 }});
   build.frames(std::move(frame_source));
 
-  drivers::AngulationLinkOptions link;
-  link.stale_after_ns = static_cast<TimeNs>(config.stale_after_ms * kNsPerMs);
   std::unique_ptr<drivers::AngulationLinkSource> carm_source;
-  if (config.input.angulation == "udp") {
-    drivers::UdpAngulationConfig udp;
-    udp.bind_address = config.input.udp_bind;
-    udp.port = static_cast<std::uint16_t>(config.input.udp_port);
-    udp.link = link;
+  if (config.input.angulation == AngulationInput::Udp) {
+    drivers::UdpAngulationConfig udp = config.udp;
+    udp.link.stale_after_ns = config.carm.staleAfterNs();
     carm_source = std::make_unique<drivers::UdpAngulationSource>(udp);
   } else {
-    drivers::SerialAngulationConfig serial;
-    serial.device_path = config.input.serial_device;
-    serial.baud = config.input.serial_baud;
-    serial.link = link;
+    drivers::SerialAngulationConfig serial = config.serial;
+    serial.link.stale_after_ns = config.carm.staleAfterNs();
     carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
   }
   const drivers::AngulationLinkSource* carm = carm_source.get();
@@ -164,7 +126,7 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
                 [carm] { return nlohmann::json{{"health", toString(carm->status().health)}}; }});
   build.angulation(std::move(carm_source));
 
-  if (config.input.mirror == "hid") {
+  if (config.input.mirror == MirrorInputKind::Hid) {
     drivers::HidSourceConfig hc;
     hc.selector = drivers::HidSelector::parse(config.input.hid_device);
     auto hid = std::make_unique<drivers::HidMirrorSource>(hc);
@@ -178,7 +140,7 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
                   },
                   {}});
     build.inputs(std::move(hid));
-  } else if (config.input.mirror == "script") {
+  } else if (config.input.mirror == MirrorInputKind::Script) {
     build.scriptedInputs();
   } else {
     build.inputs(std::make_unique<IdleSource<MirrorInput>>("no mirror input"));
@@ -199,11 +161,11 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   auto run = std::make_shared<const drivers::XaRun>(std::move(recorded));
   Config& config = options.config;
   config.detector = run->detector;  // the recording's own geometry, not the configured grabber's
-  config.bits = run->frames.front().bits;
+  config.sim.fluoro.bits = run->frames.front().bits;
   if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
 
   build.world(*replay.model, replay.pose);
-  if (config.overlay.gl && options.volume) build.renderer(*options.volume, true);
+  if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) build.renderer(*options.volume, true);
   build.pacing(config.run.pacing == Pacing::Step);
   const auto frames = static_cast<std::uint64_t>(config.run.frames);
   build.frames(std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames),
@@ -216,7 +178,7 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
                  {"start_pose", replay.pose_source},
                  {"table_mm", toJson(table)},
                  {"soi", replay.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
-                 {"renderer", config.overlay.gl && options.volume ? "gl" : "cpu"}});
+                 {"renderer", config.overlay.renderer == OverlayRenderer::Gl && options.volume ? "gl" : "cpu"}});
   Pipeline pipeline = build.build();
   return runPipeline(options, pipeline, stop);
 }

@@ -11,7 +11,9 @@
 #include "core/geometry.hpp"
 #include "core/image.hpp"
 #include "core/mirror_controller.hpp"
+#include "core/options.hpp"
 #include "core/vessel_model.hpp"
+#include "render/raycast_scene.hpp"
 
 namespace carmd {
 
@@ -26,8 +28,9 @@ const char* toString(OverlayState s);
 struct OverlayStyle {
   DepthEncoding encoding = DepthEncoding::RGB;
   bool roi_enabled = true;
-  double roi_radius_mm = 30.0;
-  double roi_outside_factor = 0.25;  // colour and opacity kept outside the ROI
+  // The ray caster's ROI, so that both layers draw the same sphere.
+  double roi_radius_mm = RenderSettings{}.roi_radius_mm;
+  double roi_outside_factor = RenderSettings{}.roi_outside_factor;  // colour and opacity kept outside the ROI
   int line_px = 2;
   bool mirror_enabled = true;
   bool mirror_circle = false;  // circular mirror (half_size_mm.x() is its radius)
@@ -35,6 +38,13 @@ struct OverlayStyle {
   // false: a 3D layer was composited first; draw only the annotations on top
   // (mirror outline, corner arrows, pointers, banner).
   bool cpu_layer = true;
+
+  // The configured part ([overlay]); the rest follows the mirror and the ray caster's settings.
+  template <class V>
+  void visitFields(V& v) {
+    v.field("mirror", mirror_enabled, "draw the virtual mirror");
+    v.field("line_px", line_px, "centerline width inside the ROI", Range{1, 16});
+  }
 };
 
 struct OverlayInput {
