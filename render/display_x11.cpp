@@ -1,6 +1,15 @@
 // The bench display: an X11 window (Xlib) with an EGL_PLATFORM_X11_KHR surface.
 // Window close and a lost X connection become states, never an exit(): Xlib's
 // default error handlers terminate the process, so ours record instead.
+//
+// Only the present thread touches the Display after construction (Xlib and the
+// xcb connection EGL shares with it), and it never swaps onto a dead connection:
+// Mesa's software swap (swrastPutImage) loops for minutes there, because an xcb
+// connection in error reports a maximum request length of 0 (seen with Mesa
+// 22.3: the thread spun in xcb_put_image and the sink stayed Running). The
+// socket's hang-up is checked with poll(2), which reads nothing and so cannot
+// race Xlib or xcb; whichever of them notices the death first, the next check
+// sees the hang-up too.
 #define EGL_EGLEXT_PROTOTYPES
 #include "render/display_internal.hpp"
 #include "render/egl_context.hpp"
@@ -9,6 +18,7 @@
 #include <X11/Xlib.h>
 #include <X11/Xutil.h>
 
+#include <poll.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -72,7 +82,7 @@ class X11Sink final : public ThreadedSink {
   explicit X11Sink(const DisplayOptions& o);
   ~X11Sink() override {
     stop();
-    if (lost_) {
+    if (lost_ || serverGone()) {
       // After an I/O error XCloseDisplay deadlocks on Xlib's own lock (libX11 1.8.4):
       // EGL is gone by now (egl_ goes first), so close the socket and leave the Xlib
       // structure allocated: one small leak per lost server, never a hang.
@@ -90,6 +100,8 @@ class X11Sink final : public ThreadedSink {
   void present(const cv::Mat& bgr) override;
   void poll() override;
   static void onIoExit(Display*, void* self) { static_cast<X11Sink*>(self)->lost_ = true; }
+  // The server closed the connection (died, or killed us): sets lost_.
+  bool serverGone();
 
   std::string name_;
   std::unique_ptr<Display, XDisplayCloser> dpy_;  // declared first: outlives the rest
@@ -170,8 +182,15 @@ X11Sink::X11Sink(const DisplayOptions& o) : ThreadedSink(o.max_fps) {
   start();
 }
 
+bool X11Sink::serverGone() {
+  if (lost_) return true;
+  pollfd p{ConnectionNumber(dpy_.get()), POLLRDHUP, 0};
+  if (::poll(&p, 1, 0) > 0 && (p.revents & (POLLHUP | POLLRDHUP | POLLERR | POLLNVAL))) lost_ = true;
+  return lost_;
+}
+
 void X11Sink::poll() {
-  if (lost_) {
+  if (serverGone()) {
     fail(DisplayState::Lost, "X connection to " + name_ + " lost");
     return;
   }
@@ -199,6 +218,12 @@ void X11Sink::present(const cv::Mat& bgr) {
   egl_->surfaceSize(w, h);
   if (w <= 0 || h <= 0) return;
   drawer_.draw(bgr, w, h);
+  // Drawing may have talked to the server (drawable validation): look again just
+  // before the swap, the one call that must not meet a dead connection.
+  if (serverGone()) {
+    fail(DisplayState::Lost, "X connection to " + name_ + " lost");
+    return;
+  }
   if (!egl_->swap()) {
     const std::string why = eglErrorText();
     if (lost_) {
