@@ -98,7 +98,8 @@ class Worker {
     const std::uint64_t version = ++counters_.version;
     ++counters_.submitted;
     if (options_.queue == WorkerQueue::BoundedFifo) {
-      fifo_.emplace_back(Request{}, version);
+      fifo_.emplace_back();  // built in place: nothing half-initialised is moved
+      fifo_.back().second = version;
       fill(fifo_.back().first);
     } else {
       if (slot_version_) ++counters_.superseded;

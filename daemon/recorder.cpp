@@ -23,7 +23,8 @@ void Recorder::checkTarget(const std::filesystem::path& dir, bool overwrite) {
     throw RecorderRefused(dir.string() + ": cannot be created (" + probe.string() + " is not a writable directory)");
 }
 
-Recorder::Recorder(std::filesystem::path dir, bool overwrite) : dir_(std::move(dir)) {
+Recorder::Recorder(std::filesystem::path dir, bool overwrite)
+    : dir_(std::move(dir)), worker_({.queue = WorkerQueue::BoundedFifo, .capacity = kMaxQueued}) {
   checkTarget(dir_, overwrite);
   std::error_code ec;
   if (overwrite) {
@@ -34,62 +35,42 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite) : dir_(std::move(d
   if (ec) throw RecorderRefused(dir_.string() + ": cannot create: " + ec.message());
   jsonl_.open(dir_ / "frames.jsonl", std::ios::trunc);
   if (!jsonl_) throw RecorderError((dir_ / "frames.jsonl").string() + ": cannot open for writing");
-  thread_ = std::thread([this] { run(); });
+  worker_.start({.handle = [this](Item& item, std::uint64_t version) -> std::optional<std::monostate> {
+    encode(item, version - 1);  // versions count from 1, the files from 0
+    return std::monostate{};
+  }});
 }
 
-Recorder::~Recorder() {
-  {
-    std::lock_guard lock(mutex_);
-    closing_ = true;
-  }
-  cv_.notify_all();
-  if (thread_.joinable()) thread_.join();
+// Whatever is queued is still written.
+Recorder::~Recorder() { worker_.stop(/*finish_queued=*/true); }
+
+std::string Recorder::error() const {
+  std::lock_guard lock(mutex_);
+  return error_;
 }
 
 void Recorder::write(cv::Mat bgr, nlohmann::json record) {
-  std::unique_lock lock(mutex_);
-  cv_.wait(lock, [&] { return queue_.size() < kMaxQueued || !error_.empty(); });
-  if (!error_.empty()) throw RecorderError(error_);
-  queue_.push_back({std::move(bgr), std::move(record)});
-  cv_.notify_all();
+  if (std::string e = error(); !e.empty()) throw RecorderError(e);
+  worker_.submit({std::move(bgr), std::move(record)});  // waits while kMaxQueued are queued
 }
 
-void Recorder::run() {
-  for (;;) {
-    Item item;
-    std::uint64_t index = 0;
-    {
-      std::unique_lock lock(mutex_);
-      cv_.wait(lock, [&] { return !queue_.empty() || closing_; });
-      if (queue_.empty()) return;
-      item = std::move(queue_.front());
-      queue_.pop_front();
-      index = index_++;
-    }
-    char name[32];
-    std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(index));
-    const auto png = dir_ / "frames" / name;
-    item.record["png"] = std::string("frames/") + name;
-    const bool ok = cv::imwrite(png.string(), item.bgr);
-    if (ok) {
-      jsonl_ << item.record.dump() << '\n';
-      jsonl_.flush();  // a crash or SIGKILL still leaves every completed line
-    }
-    std::lock_guard lock(mutex_);
-    if (!ok || !jsonl_) error_ = png.string() + ": write failed";
-    if (ok) ++written_;
-    cv_.notify_all();
+void Recorder::encode(Item& item, std::uint64_t index) {
+  char name[32];
+  std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(index));
+  const auto png = dir_ / "frames" / name;
+  item.record["png"] = std::string("frames/") + name;
+  const bool ok = cv::imwrite(png.string(), item.bgr);
+  if (ok) {
+    jsonl_ << item.record.dump() << '\n';
+    jsonl_.flush();  // a crash or SIGKILL still leaves every completed line
   }
+  std::lock_guard lock(mutex_);
+  if (!ok || !jsonl_) error_ = png.string() + ": write failed";
+  if (ok) ++written_;
 }
 
 void Recorder::finish(const nlohmann::json& summary) {
-  {
-    std::unique_lock lock(mutex_);
-    cv_.wait(lock, [&] { return queue_.empty() || !error_.empty(); });
-    closing_ = true;
-  }
-  cv_.notify_all();
-  if (thread_.joinable()) thread_.join();
+  worker_.stop(/*finish_queued=*/true);
   jsonl_.close();
   const auto tmp = dir_ / "summary.json.tmp";
   {
@@ -98,7 +79,7 @@ void Recorder::finish(const nlohmann::json& summary) {
     if (!out) throw RecorderError(tmp.string() + ": write failed");
   }
   std::filesystem::rename(tmp, dir_ / "summary.json");
-  if (!error_.empty()) throw RecorderError(error_);
+  if (std::string e = error(); !e.empty()) throw RecorderError(e);
 }
 
 std::uint64_t Recorder::written() const {

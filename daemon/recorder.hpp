@@ -3,15 +3,14 @@
 // DIR/summary.json. A writer thread does the encoding so the frame path never
 // waits on the disk; its queue is bounded, and when full the frame path waits
 // rather than lose a recorded frame.
-#include <condition_variable>
-#include <deque>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
-#include <thread>
+
+#include "core/worker.hpp"
 
 namespace carmd {
 
@@ -49,18 +48,15 @@ class Recorder {
     cv::Mat bgr;
     nlohmann::json record;
   };
-  void run();
+  void encode(Item& item, std::uint64_t index);
+  std::string error() const;
 
   std::filesystem::path dir_;
-  std::ofstream jsonl_;
+  std::ofstream jsonl_;  // the worker thread's
   mutable std::mutex mutex_;
-  std::condition_variable cv_;
-  std::deque<Item> queue_;
-  bool closing_ = false;
-  std::uint64_t index_ = 0;
   std::uint64_t written_ = 0;
   std::string error_;
-  std::thread thread_;
+  Worker<Item> worker_;  // last: stopped (its queue finished) before the rest goes
 };
 
 }  // namespace carmd

@@ -23,90 +23,64 @@ std::pair<double, double> poseDistance(const Eigen::Matrix4d& a, const Eigen::Ma
 
 RegistrationTracker::RegistrationTracker(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
                                          TrackerParams params)
-    : model_(model), machine_pose_(machine_pose), params_(std::move(params)) {
+    : model_(model), machine_pose_(machine_pose), params_(std::move(params)),
+      worker_({}, [&] {
+        TrackedRegistration first;
+        first.shown = machineRegistration(machine_pose, 0);
+        first.last_attempt = first.shown;
+        return first;
+      }()) {
   // One view cannot see depth: hold it to the machine pose's, not to the last
   // frame's, or it random-walks along the beam from frame to frame.
   if (!params_.refine.depth_anchor_pose) params_.refine.depth_anchor_pose = machine_pose_;
-  latest_.shown = machineRegistration(machine_pose_, 0);
-  latest_.last_attempt = latest_.shown;
-  worker_ = std::thread([this] { work(); });
+  last_ = *worker_.latest();
+  worker_.start({.handle = [this](Job& job, std::uint64_t) -> std::optional<TrackedRegistration> { return work(job); }});
 }
 
-RegistrationTracker::~RegistrationTracker() {
-  {
-    std::lock_guard lock(mutex_);
-    stopping_ = true;
-  }
-  changed_.notify_all();
-  if (worker_.joinable()) worker_.join();
-}
+RegistrationTracker::~RegistrationTracker() { worker_.stop(); }
 
 void RegistrationTracker::submit(const Frame& frame, const CarmView& view) {
-  {
-    std::lock_guard lock(mutex_);
-    ++stats_.submitted;
-    if (pending_) ++stats_.superseded;
-    pending_ = Job{frame.image, frame.t_capture_ns, view};
-  }
-  changed_.notify_all();
+  worker_.submit(Job{frame.image, frame.t_capture_ns, view});
 }
 
-TrackedRegistration RegistrationTracker::latest() const {
-  std::lock_guard lock(mutex_);
-  return latest_;
-}
+TrackedRegistration RegistrationTracker::latest() const { return *worker_.latest(); }
 
 std::optional<TrackedRegistration> RegistrationTracker::waitFor(TimeNs t_frame_ns,
                                                                 std::chrono::milliseconds timeout) const {
-  std::unique_lock lock(mutex_);
-  const bool done = changed_.wait_for(lock, timeout, [&] {
-    return (latest_.processed > 0 && latest_.t_last_processed_ns >= t_frame_ns) || stopping_;
-  });
-  if (!done || latest_.t_last_processed_ns < t_frame_ns) return std::nullopt;
-  return latest_;
+  return worker_.waitUntil(
+      [t_frame_ns](const std::optional<TrackedRegistration>& r) {
+        return r->processed > 0 && r->t_last_processed_ns >= t_frame_ns;
+      },
+      timeout);
 }
 
 TrackerStats RegistrationTracker::stats() const {
-  std::lock_guard lock(mutex_);
-  return stats_;
+  const WorkerCounters c = worker_.counters();
+  return {c.submitted, c.superseded, skipped_.load(), refined_.load(), accepted_.load(), failed_.load()};
 }
 
-void RegistrationTracker::work() {
-  for (;;) {
-    Job job;
-    Eigen::Matrix4d start;
-    {
-      std::unique_lock lock(mutex_);
-      changed_.wait(lock, [&] { return stopping_ || pending_.has_value(); });
-      if (stopping_) return;
-      job = std::move(*pending_);
-      pending_.reset();
-      start = latest_.shown.pose;  // warm start from the last accepted pose
+TrackedRegistration RegistrationTracker::work(const Job& job) {
+  // Warm start from the last accepted pose.
+  double refine_ms = 0.0;
+  bool skipped = false;
+  RegistrationRecord attempt = process(job, last_.shown.pose, refine_ms, skipped);
+  ++last_.processed;
+  last_.t_last_processed_ns = job.t_capture_ns;
+  if (skipped) {
+    ++skipped_;
+  } else {
+    ++refined_;
+    last_.last_attempt = attempt;
+    last_.refine_ms = refine_ms;
+    last_.t_done_ns = monotonicNowNs();
+    if (attempt.status == RegistrationStatus::Ok || attempt.status == RegistrationStatus::Weak) {
+      ++accepted_;
+      last_.shown = attempt;
+    } else {
+      ++failed_;
     }
-    double refine_ms = 0.0;
-    bool skipped = false;
-    RegistrationRecord attempt = process(job, start, refine_ms, skipped);
-    {
-      std::lock_guard lock(mutex_);
-      ++latest_.processed;
-      latest_.t_last_processed_ns = job.t_capture_ns;
-      if (skipped) {
-        ++stats_.skipped;
-      } else {
-        ++stats_.refined;
-        latest_.last_attempt = attempt;
-        latest_.refine_ms = refine_ms;
-        latest_.t_done_ns = monotonicNowNs();
-        if (attempt.status == RegistrationStatus::Ok || attempt.status == RegistrationStatus::Weak) {
-          ++stats_.accepted;
-          latest_.shown = attempt;
-        } else {
-          ++stats_.failed;
-        }
-      }
-    }
-    changed_.notify_all();
   }
+  return last_;
 }
 
 RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms,

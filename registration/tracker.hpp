@@ -7,17 +7,16 @@
 // the pose: the last accepted one (or the machine pose) stays, and the result
 // says so.
 #include <Eigen/Core>
+#include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
-#include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 
 #include "core/geometry.hpp"
 #include "core/image.hpp"
 #include "core/vessel_model.hpp"
+#include "core/worker.hpp"
 #include "registration/refine.hpp"
 #include "registration/registration.hpp"
 #include "registration/vessel_features.hpp"
@@ -83,20 +82,16 @@ class RegistrationTracker {
     TimeNs t_capture_ns = 0;
     CarmView view;
   };
-  void work();
+  TrackedRegistration work(const Job& job);
   RegistrationRecord process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms, bool& skipped);
 
   const VesselModel& model_;
   const Eigen::Matrix4d machine_pose_;
   TrackerParams params_;
 
-  mutable std::mutex mutex_;
-  mutable std::condition_variable changed_;
-  std::optional<Job> pending_;
-  bool stopping_ = false;
-  TrackedRegistration latest_;
-  TrackerStats stats_;
-  std::thread worker_;  // last: starts once everything above exists
+  TrackedRegistration last_;  // the worker thread's own copy of what it published
+  std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0};
+  Worker<Job, TrackedRegistration> worker_;  // last: starts once everything above exists
 };
 
 }  // namespace carmd

@@ -26,53 +26,54 @@ bool sameScene(const Scene& a, const Scene& b) {
 }
 
 LayerRenderer::LayerRenderer(const Volume& volume, double value_min, double value_max, int egl_device) {
-  thread_ = std::thread([this, &volume, value_min, value_max, egl_device] {
-    run(volume, value_min, value_max, egl_device);
-  });
-  std::unique_lock lock(mutex_);
-  cv_.wait(lock, [&] { return started_; });
-  if (!start_error_.empty()) {
-    lock.unlock();
-    thread_.join();
-    throw RenderError(start_error_);
+  // The context lives on the worker thread: created there, current there, freed there.
+  Worker<Scene, RenderedLayer>::Hooks hooks;
+  hooks.begin = [this, &volume, value_min, value_max, egl_device] {
+    try {
+      context_ = EglContext::create(egl_device);
+      caster_ = std::make_unique<GlRaycaster>(*context_);
+      caster_->setVolume(volume, value_min, value_max);
+      egl_info_ = context_->info();
+    } catch (...) {
+      caster_.reset();  // on this thread, where the context was made
+      context_.reset();
+      throw;
+    }
+  };
+  hooks.handle = [this](Scene& scene, std::uint64_t version) { return render(scene, version); };
+  hooks.end = [this] {
+    caster_.reset();
+    context_.reset();
+  };
+  try {
+    worker_.start(std::move(hooks));  // returns once the volume is uploaded, or rethrows
+  } catch (const std::exception& e) {
+    throw RenderError(e.what());
   }
 }
 
-LayerRenderer::~LayerRenderer() {
-  {
-    std::lock_guard lock(mutex_);
-    stopping_ = true;
-  }
-  cv_.notify_all();
-  if (thread_.joinable()) thread_.join();
-}
+LayerRenderer::~LayerRenderer() { worker_.stop(); }
 
 std::uint64_t LayerRenderer::request(const Scene& scene) {
   std::lock_guard lock(mutex_);
-  ++stats_.requests;
-  if (last_requested_ && sameScene(*last_requested_, scene)) return version_;
-  if (pending_) ++stats_.superseded;
+  ++requests_;
+  if (last_requested_ && sameScene(*last_requested_, scene)) return last_version_;
   last_requested_ = scene;
-  pending_ = scene;
-  pending_version_ = ++version_;
-  cv_.notify_all();
-  return version_;
+  last_version_ = worker_.submit(scene);
+  return last_version_;
 }
 
-std::optional<RenderedLayer> LayerRenderer::latest() const {
-  std::lock_guard lock(mutex_);
-  return latest_;
-}
+std::optional<RenderedLayer> LayerRenderer::latest() const { return worker_.latest(); }
 
 std::optional<RenderedLayer> LayerRenderer::waitFor(std::uint64_t version, std::chrono::milliseconds timeout) {
-  std::unique_lock lock(mutex_);
-  cv_.wait_for(lock, timeout, [&] { return answered_version_ >= version || stopping_; });
-  return latest_;
+  worker_.waitFor(version, timeout);
+  return worker_.latest();
 }
 
 LayerRendererStats LayerRenderer::stats() const {
+  const WorkerCounters c = worker_.counters();
   std::lock_guard lock(mutex_);
-  return stats_;
+  return {requests_, renders_, c.superseded, failures_};
 }
 
 std::string LayerRenderer::lastError() const {
@@ -80,54 +81,22 @@ std::string LayerRenderer::lastError() const {
   return last_error_;
 }
 
-void LayerRenderer::run(const Volume& volume, double value_min, double value_max, int egl_device) {
-  std::unique_ptr<EglContext> context;
-  std::unique_ptr<GlRaycaster> caster;
+std::optional<RenderedLayer> LayerRenderer::render(Scene& scene, std::uint64_t version) {
+  const TimeNs t0 = monotonicNowNs();
   try {
-    context = EglContext::create(egl_device);
-    caster = std::make_unique<GlRaycaster>(*context);
-    caster->setVolume(volume, value_min, value_max);
-  } catch (const std::exception& e) {
-    std::lock_guard lock(mutex_);
-    start_error_ = e.what();
-    started_ = true;
-    cv_.notify_all();
-    return;
-  }
-  {
-    std::lock_guard lock(mutex_);
-    egl_info_ = context->info();
-    started_ = true;
-  }
-  cv_.notify_all();
-
-  for (;;) {
-    Scene scene;
-    std::uint64_t version = 0;
+    auto layer = std::make_shared<const Layer>(caster_->render(scene));
+    const double ms = static_cast<double>(monotonicNowNs() - t0) / kNsPerMs;
     {
-      std::unique_lock lock(mutex_);
-      cv_.wait(lock, [&] { return pending_.has_value() || stopping_; });
-      if (stopping_) return;
-      scene = std::move(*pending_);
-      pending_.reset();
-      version = pending_version_;
-    }
-    const TimeNs t0 = monotonicNowNs();
-    try {
-      auto layer = std::make_shared<const Layer>(caster->render(scene));
-      const double ms = static_cast<double>(monotonicNowNs() - t0) / kNsPerMs;
       std::lock_guard lock(mutex_);
-      latest_ = RenderedLayer{std::move(layer), std::move(scene), version, ms};
-      answered_version_ = version;
-      ++stats_.renders;
-    } catch (const std::exception& e) {
-      // The last good layer stays; the failure is counted and reported.
-      std::lock_guard lock(mutex_);
-      ++stats_.failures;
-      last_error_ = e.what();
-      answered_version_ = version;
+      ++renders_;
     }
-    cv_.notify_all();
+    return RenderedLayer{std::move(layer), std::move(scene), version, ms};
+  } catch (const std::exception& e) {
+    // The last good layer stays; the failure is counted and reported.
+    std::lock_guard lock(mutex_);
+    ++failures_;
+    last_error_ = e.what();
+    return std::nullopt;
   }
 }
 

@@ -4,19 +4,20 @@
 // finished layer. Asking never blocks the frame path; a step-mode (deterministic)
 // caller may wait for the layer of a given scene.
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 
 #include "core/volume.hpp"
+#include "core/worker.hpp"
 #include "render/egl_context.hpp"
 #include "render/raycast_scene.hpp"
 
 namespace carmd {
+
+class GlRaycaster;
 
 struct RenderedLayer {
   std::shared_ptr<const Layer> layer;
@@ -55,23 +56,19 @@ class LayerRenderer {
   std::string lastError() const;
 
  private:
-  void run(const Volume& volume, double value_min, double value_max, int egl_device);
+  std::optional<RenderedLayer> render(Scene& scene, std::uint64_t version);
 
-  mutable std::mutex mutex_;
-  std::condition_variable cv_;
-  bool stopping_ = false;
-  bool started_ = false;
-  std::string start_error_;
-  EglInfo egl_info_;
-  std::optional<Scene> pending_;
+  // Touched only by the worker thread (created, used and freed there).
+  std::unique_ptr<EglContext> context_;
+  std::unique_ptr<GlRaycaster> caster_;
+  EglInfo egl_info_;  // written before start() returns
+
+  mutable std::mutex mutex_;  // the request side and the counters
   std::optional<Scene> last_requested_;
-  std::uint64_t version_ = 0;
-  std::uint64_t pending_version_ = 0;
-  std::uint64_t answered_version_ = 0;  // rendered or failed
-  std::optional<RenderedLayer> latest_;
-  LayerRendererStats stats_;
+  std::uint64_t last_version_ = 0;
+  std::uint64_t requests_ = 0, renders_ = 0, failures_ = 0;
   std::string last_error_;
-  std::thread thread_;
+  Worker<Scene, RenderedLayer> worker_;  // last: stopped before the rest goes
 };
 
 // Same scene: nothing that changes the picture differs.
