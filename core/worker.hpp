@@ -55,7 +55,8 @@ class Worker {
     // Handles one request; a result replaces the published one, nullopt keeps it
     // (a failure). Either way the version counts as answered. Must not throw.
     std::function<std::optional<Result>(Request&, std::uint64_t version)> handle{};
-    std::function<void()> tick{};  // on each wake-up: before each request and on each idle tick
+    // On each wake-up: before each request (true) and on each idle tick (false).
+    std::function<void(bool request_follows)> tick{};
     std::function<void()> end{};   // on the thread, last (not after a begin that threw)
   };
 
@@ -216,7 +217,7 @@ class Worker {
           cv_.notify_all();  // room in the queue
         }
       }
-      if (hooks_.tick) hooks_.tick();
+      if (hooks_.tick) hooks_.tick(version != 0);
       if (!version) continue;
       std::optional<Result> result;
       try {

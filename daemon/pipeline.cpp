@@ -210,9 +210,11 @@ int runPipeline(const RunOptions& options, const PipelineWorld& world, LayerRend
   }
   if (sinks.device_summary) summary["devices"] = sinks.device_summary();
   if (sinks.display) {
+    sinks.display->drain(std::chrono::seconds(5));  // every accepted frame presented or superseded
     const DisplayCounters dc = sinks.display->counters();
-    summary["display"] = {{"kind", config.output.display},  {"state", toString(sinks.display->state())},
-                          {"reason", sinks.display->stateReason()}, {"accepted", dc.accepted},
+    const DeviceStatus ds = sinks.display->status();
+    summary["display"] = {{"kind", config.output.display},  {"state", toString(ds.state)},
+                          {"reason", ds.reason}, {"accepted", dc.accepted},
                           {"presented", dc.presented},       {"superseded", dc.superseded},
                           {"rejected", dc.rejected}};
   }

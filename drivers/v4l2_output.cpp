@@ -56,15 +56,6 @@ int bytesPerPixel(OutputPixelFormat format) {
   }
 }
 
-std::string_view toString(OutputState state) {
-  switch (state) {
-    case OutputState::Ready: return "ready";
-    case OutputState::DeviceLost: return "device-lost";
-    case OutputState::Stopped: return "stopped";
-  }
-  return "?";
-}
-
 namespace {
 
 // BT.601 in integers (weights sum to 256): the luma a grey output must show.
@@ -215,25 +206,45 @@ struct V4l2OutputSink::Device {
   }
 };
 
+namespace {
+BackoffOptions reopenBackoff(const V4l2OutputOptions& o) {
+  using std::chrono::duration_cast, std::chrono::milliseconds, std::chrono::nanoseconds;
+  return {duration_cast<milliseconds>(nanoseconds(o.reopen_backoff_min_ns)),
+          duration_cast<milliseconds>(nanoseconds(o.reopen_backoff_max_ns))};
+}
+WorkerOptions writerOptions() {
+  WorkerOptions o;
+  o.idle_tick = std::chrono::milliseconds(50);  // a lost device is retried even when no frame comes
+  return o;
+}
+}  // namespace
+
 V4l2OutputSink::V4l2OutputSink(V4l2OutputOptions options)
-    : options_(std::move(options)), device_(Device::open(options_)), format_(device_->format),
-      writer_([this] { writerLoop(); }) {}
+    : options_(std::move(options)), device_(Device::open(options_)), backoff_(reopenBackoff(options_)),
+      status_(device_->format.path), format_(device_->format), writer_(writerOptions()) {
+  status_.set(DeviceState::Running);
+  writer_.start({.handle = [this](std::vector<std::uint8_t>& frame, std::uint64_t) -> std::optional<std::monostate> {
+                   write(frame);
+                   return std::monostate{};
+                 },
+                 .tick = [this](bool) { retryOpen(); }});
+}
 
 V4l2OutputSink::~V4l2OutputSink() {
-  pending_.close();
-  if (writer_.joinable()) writer_.join();
-  state_ = OutputState::Stopped;
+  writer_.stop();
+  status_.set(DeviceState::Stopped);
 }
 
 OutputCounters V4l2OutputSink::counters() const {
+  const WorkerCounters w = writer_.counters();
   OutputCounters c;
-  c.submitted = counters_.submitted.load();
+  c.submitted = w.submitted;
   c.written = counters_.written.load();
-  c.superseded = pending_.counters().dropped;
+  c.superseded = w.superseded;
   c.not_ready = counters_.not_ready.load();
   c.rejected = counters_.rejected.load();
   c.errors = counters_.errors.load();
-  c.reopens = counters_.reopens.load();
+  c.reopens = status_.snapshot().reopens;
   return c;
 }
 
@@ -257,8 +268,7 @@ bool V4l2OutputSink::submitPacked(std::vector<std::uint8_t> frame) {
     ++counters_.rejected;
     return false;
   }
-  ++counters_.submitted;
-  pending_.publish(std::move(frame));
+  writer_.submit(std::move(frame));
   return true;
 }
 
@@ -287,71 +297,63 @@ bool V4l2OutputSink::submit(const GreyImage& image) {
                                        static_cast<std::size_t>(image.width)));
 }
 
-void V4l2OutputSink::writerLoop() {
-  TimeNs backoff = options_.reopen_backoff_min_ns;
-  TimeNs next_reopen_ns = 0;
-  for (;;) {
-    // Short waits so a lost device is retried even when no frame comes.
-    auto frame = pending_.waitTake(std::chrono::milliseconds(50));
-    if (!frame && pending_.closed()) break;
-
-    if (!device_ && monotonicNowNs() >= next_reopen_ns) {
-      try {
-        device_ = Device::open(options_);
-        {
-          std::lock_guard lock(info_mutex_);
-          format_ = device_->format;
-        }
-        ++counters_.reopens;
-        backoff = options_.reopen_backoff_min_ns;
-        state_ = OutputState::Ready;
-      } catch (const V4l2Error& e) {
-        setError(e.what());
-        next_reopen_ns = monotonicNowNs() + backoff;
-        backoff = std::min(backoff * 2, options_.reopen_backoff_max_ns);
-      }
+void V4l2OutputSink::retryOpen() {
+  if (device_ || monotonicNowNs() < next_reopen_ns_) return;
+  try {
+    device_ = Device::open(options_);
+    {
+      std::lock_guard lock(info_mutex_);
+      format_ = device_->format;
     }
-    if (!frame) continue;
-    if (!device_) {
-      ++counters_.not_ready;
-      continue;
-    }
-
-    // The device's row stride may exceed ours: pad rows when it does.
-    const std::size_t want = device_->frameBytes();
-    if (frame->size() != want) {
-      const std::size_t row = static_cast<std::size_t>(device_->format.width) * bytesPerPixel(device_->format.format);
-      std::vector<std::uint8_t> padded(want, 0);
-      for (int r = 0; r < device_->format.height; ++r)
-        std::copy_n(frame->data() + row * r, row, padded.data() + device_->format.bytes_per_line * r);
-      frame->swap(padded);
-    }
-    ssize_t n;
-    do {
-      n = ::write(device_->fd, frame->data(), frame->size());
-    } while (n < 0 && errno == EINTR);
-    if (n == static_cast<ssize_t>(frame->size())) {
-      ++counters_.written;
-      continue;
-    }
-    if (n < 0 && errno == EAGAIN) {
-      ++counters_.not_ready;
-      continue;
-    }
-    const int err = errno;
-    ++counters_.errors;
-    if (n >= 0) {
-      setError("V4L2 output " + device_->format.path + ": short write " + std::to_string(n) + " of " +
-               std::to_string(frame->size()) + " bytes");
-      continue;
-    }
-    // Gone or broken: close and reopen with backoff.
-    setError("V4L2 output " + device_->format.path + ": write: " + errnoText(err));
-    device_.reset();
-    state_ = OutputState::DeviceLost;
-    next_reopen_ns = monotonicNowNs() + backoff;
+    backoff_.reset();
+    status_.set(DeviceState::Running);  // counts the reopen
+  } catch (const V4l2Error& e) {
+    setError(e.what());
+    status_.set(DeviceState::Lost, e.what());  // still lost: only the reason changes
+    next_reopen_ns_ = backoff_.dueFrom(monotonicNowNs());
   }
-  state_ = OutputState::Stopped;
+}
+
+void V4l2OutputSink::write(std::vector<std::uint8_t>& frame) {
+  if (!device_) {
+    ++counters_.not_ready;
+    return;
+  }
+  // The device's row stride may exceed ours: pad rows when it does.
+  const std::size_t want = device_->frameBytes();
+  if (frame.size() != want) {
+    const std::size_t row = static_cast<std::size_t>(device_->format.width) * bytesPerPixel(device_->format.format);
+    std::vector<std::uint8_t> padded(want, 0);
+    for (int r = 0; r < device_->format.height; ++r)
+      std::copy_n(frame.data() + row * r, row, padded.data() + device_->format.bytes_per_line * r);
+    frame.swap(padded);
+  }
+  ssize_t n;
+  do {
+    n = ::write(device_->fd, frame.data(), frame.size());
+  } while (n < 0 && errno == EINTR);
+  if (n == static_cast<ssize_t>(frame.size())) {
+    ++counters_.written;
+    return;
+  }
+  if (n < 0 && errno == EAGAIN) {
+    ++counters_.not_ready;
+    return;
+  }
+  const int err = errno;
+  ++counters_.errors;
+  if (n >= 0) {
+    setError("V4L2 output " + device_->format.path + ": short write " + std::to_string(n) + " of " +
+             std::to_string(frame.size()) + " bytes");
+    status_.error(lastError());
+    return;
+  }
+  // Gone or broken: close and reopen with backoff.
+  setError("V4L2 output " + device_->format.path + ": write: " + errnoText(err));
+  status_.error(lastError());
+  device_.reset();
+  status_.set(DeviceState::Lost, lastError());
+  next_reopen_ns_ = monotonicNowNs() + std::chrono::duration_cast<std::chrono::nanoseconds>(backoff_.current()).count();
 }
 
 }  // namespace carmd::drivers

@@ -2,8 +2,8 @@
 // carmd's overlay out as a V4L2 camera: a sink that writes frames to a V4L2
 // output node (v4l2loopback, a hardware output). The caller never waits for
 // the device: submit() converts and hands the frame to the sink's own writer
-// thread through a latest-value mailbox; the writer drops (and counts) what
-// the device is not ready for and reopens the node if it goes away.
+// thread (core/worker.hpp, newest frame wins); the writer drops (and counts)
+// what the device is not ready for and reopens the node if it goes away.
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
@@ -12,12 +12,12 @@
 #include <optional>
 #include <string>
 #include <string_view>
-#include <thread>
 #include <vector>
 
+#include "core/device_status.hpp"
 #include "core/image.hpp"
-#include "core/mailbox.hpp"
 #include "core/time.hpp"
+#include "core/worker.hpp"
 
 namespace cv {
 class Mat;
@@ -70,9 +70,6 @@ struct OutputCounters {
   std::uint64_t reopens = 0;     // successful reopens after a loss
 };
 
-enum class OutputState { Ready, DeviceLost, Stopped };
-std::string_view toString(OutputState state);
-
 class V4l2OutputSink {
  public:
   // Opens and sets the format now; throws V4l2Error naming the device when it
@@ -89,27 +86,33 @@ class V4l2OutputSink {
   bool submit(const GreyImage& image);
 
   OutputCounters counters() const;
-  OutputState state() const { return state_.load(); }
+  // Running while the node takes frames, Lost while it is gone (reopened with
+  // backoff), Stopped once destroyed.
+  DeviceStatus status() const { return status_.snapshot(); }
   V4l2OutputFormat format() const;
   std::string lastError() const;
 
  private:
   struct Device;
-  void writerLoop();
+  void write(std::vector<std::uint8_t>& frame);
+  void retryOpen();
   bool submitPacked(std::vector<std::uint8_t> frame);
   void setError(std::string message);
 
   const V4l2OutputOptions options_;
-  std::unique_ptr<Device> device_;  // touched only by the writer thread after construction
-  Mailbox<std::vector<std::uint8_t>> pending_;
-  std::atomic<OutputState> state_{OutputState::Ready};
+  // The writer thread's own after construction.
+  std::unique_ptr<Device> device_;
+  Backoff backoff_;
+  TimeNs next_reopen_ns_ = 0;
+
+  DeviceStatusCell status_;
   struct AtomicCounters {
-    std::atomic<std::uint64_t> submitted{0}, written{0}, not_ready{0}, rejected{0}, errors{0}, reopens{0};
+    std::atomic<std::uint64_t> written{0}, not_ready{0}, rejected{0}, errors{0};
   } counters_;
   mutable std::mutex info_mutex_;
   V4l2OutputFormat format_;
   std::string last_error_;
-  std::thread writer_;  // last: starts once everything above exists
+  Worker<std::vector<std::uint8_t>> writer_;  // last: starts once everything above exists
 };
 
 }  // namespace carmd::drivers

@@ -6,13 +6,12 @@
 #include <EGL/eglext.h>
 
 #include <chrono>
-#include <condition_variable>
 #include <functional>
 #include <mutex>
 #include <opencv2/core.hpp>
 #include <string>
-#include <thread>
 
+#include "core/worker.hpp"
 #include "render/display_sink.hpp"
 
 namespace carmd::display_detail {
@@ -60,16 +59,16 @@ class FrameDrawer {
   int tex_w_ = 0, tex_h_ = 0;
 };
 
-// The newest-frame-wins mailbox and the present thread, shared by both sinks.
-// A subclass finishes its setup in its constructor, then calls start(); its destructor
-// calls stop() before any of its handles go.
+// The present thread (core/worker.hpp, newest frame wins) and the sink's state,
+// shared by both sinks. A subclass finishes its setup in its constructor, then
+// calls start(); its destructor calls stop() before any of its handles go.
 class ThreadedSink : public DisplaySink {
  public:
   bool show(const cv::Mat& bgr) override;
   DisplayCounters counters() const override;
-  DisplayState state() const override;
-  std::string stateReason() const override;
+  DeviceStatus status() const override;
   std::string description() const override;
+  bool drain(std::chrono::milliseconds timeout) override;
 
  protected:
   explicit ThreadedSink(double max_fps);
@@ -82,7 +81,8 @@ class ThreadedSink : public DisplaySink {
   virtual void present(const cv::Mat& bgr) = 0;   // draw + swap/flip; fail() on failure
   virtual void poll() = 0;                        // window events; at least every 50 ms
   // Any thread: stop accepting frames, with the reason (the first failure sticks).
-  void fail(DisplayState s, const std::string& why);
+  // `s` is DeviceState::Closed (closed on purpose) or DeviceState::Lost.
+  void fail(DeviceState s, const std::string& why);
   bool running() const;
   void setSurfaceSize(int w, int h);
   void requestRedraw();  // present the last frame again (exposed window)
@@ -91,19 +91,17 @@ class ThreadedSink : public DisplaySink {
   std::string description_;  // set by the subclass before start()
 
  private:
-  void run();
+  std::optional<std::monostate> presentFrame(cv::Mat& frame, std::uint64_t seq);
+  void tick(bool frame_follows);
 
-  mutable std::mutex mutex_;
-  std::condition_variable wake_;
-  cv::Mat pending_;  // guarded; swapped with current_ by the present thread
-  bool has_pending_ = false, redraw_ = false, stopping_ = false;
-  std::uint64_t pending_seq_ = 0;
-  DisplayCounters counters_;
-  DisplayState state_ = DisplayState::Running;
-  std::string reason_;
-  std::chrono::duration<double> min_interval_{0};
-  cv::Mat current_;  // the present thread's own
-  std::thread thread_;
+  DeviceStatusCell status_;
+  mutable std::mutex mutex_;  // the counters below
+  DisplayCounters counters_;  // accepted and superseded come from the worker
+  std::uint64_t not_shown_ = 0;  // taken by the present thread after a failure
+  // The present thread's own.
+  cv::Mat current_;      // the frame shown last (redrawn on expose)
+  bool redraw_ = false;
+  Worker<cv::Mat> worker_;  // last: stopped before the rest goes
 };
 
 }  // namespace carmd::display_detail

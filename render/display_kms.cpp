@@ -275,7 +275,7 @@ std::string KmsSink::scanout(const cv::Mat& bgr) {
 
 void KmsSink::present(const cv::Mat& bgr) {
   const std::string why = scanout(bgr);
-  if (!why.empty()) fail(DisplayState::Lost, "kms display " + path_ + ": " + why);
+  if (!why.empty()) fail(DeviceState::Lost, "kms display " + path_ + ": " + why);
 }
 
 }  // namespace

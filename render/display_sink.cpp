@@ -1,5 +1,5 @@
 // The pieces both display sinks share: the factory, aspect fitting, the present
-// thread with its one-slot mailbox, the EGL window/context and the GL frame pass.
+// thread (newest frame wins), the EGL window/context and the GL frame pass.
 #include "render/display_sink.hpp"
 
 #define EGL_EGLEXT_PROTOTYPES
@@ -19,15 +19,6 @@ namespace carmd {
 // Defined in display_x11.cpp / display_kms.cpp.
 std::unique_ptr<DisplaySink> openX11Display(const DisplayOptions& options);
 std::unique_ptr<DisplaySink> openKmsDisplay(const DisplayOptions& options);
-
-const char* toString(DisplayState s) {
-  switch (s) {
-    case DisplayState::Running: return "running";
-    case DisplayState::Closed: return "closed";
-    case DisplayState::Lost: return "lost";
-  }
-  return "?";
-}
 
 std::unique_ptr<DisplaySink> openDisplay(const DisplayOptions& options) {
   if (options.kind == "window") return openX11Display(options);
@@ -221,67 +212,75 @@ std::string FrameDrawer::renderer() const {
 
 // ---- ThreadedSink ---------------------------------------------------------------
 
-ThreadedSink::ThreadedSink(double max_fps) {
-  if (max_fps > 0) min_interval_ = std::chrono::duration<double>(1.0 / max_fps);
+namespace {
+WorkerOptions presentOptions(double max_fps) {
+  WorkerOptions o;
+  o.idle_tick = std::chrono::milliseconds(50);  // window events are polled even without frames
+  if (max_fps > 0) o.min_interval = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / max_fps));
+  return o;
 }
+}  // namespace
 
-void ThreadedSink::start() { thread_ = std::thread([this] { run(); }); }
+ThreadedSink::ThreadedSink(double max_fps) : worker_(presentOptions(max_fps)) {}
 
-void ThreadedSink::stop() {
-  {
-    std::lock_guard lock(mutex_);
-    stopping_ = true;
+void ThreadedSink::start() {
+  status_.setDevice(description_);
+  status_.set(DeviceState::Running);
+  Worker<cv::Mat>::Hooks hooks;
+  hooks.begin = [this] { threadBegin(); };
+  hooks.handle = [this](cv::Mat& frame, std::uint64_t seq) { return presentFrame(frame, seq); };
+  hooks.tick = [this](bool frame_follows) { tick(frame_follows); };
+  hooks.end = [this] { threadEnd(); };
+  try {
+    worker_.start(std::move(hooks));
+  } catch (const std::exception& e) {
+    fail(DeviceState::Lost, e.what());  // the thread is gone: frames are refused
   }
-  wake_.notify_all();
-  if (thread_.joinable()) thread_.join();
 }
+
+void ThreadedSink::stop() { worker_.stop(); }
 
 bool ThreadedSink::show(const cv::Mat& bgr) {
-  std::lock_guard lock(mutex_);
-  if (state_ != DisplayState::Running || stopping_ || bgr.empty() || bgr.type() != CV_8UC3) {
+  if (!running() || bgr.empty() || bgr.type() != CV_8UC3) {
+    std::lock_guard lock(mutex_);
     ++counters_.rejected;
     return false;
   }
-  if (has_pending_) ++counters_.superseded;
-  // The only work done on the caller's thread: one copy into a buffer that is
-  // reused while the size stays; the present thread holds the lock only to swap.
-  bgr.copyTo(pending_);
-  has_pending_ = true;
-  pending_seq_ = ++counters_.accepted;
-  wake_.notify_one();
+  // The only work done on the caller's thread: one copy into the waiting slot,
+  // whose buffer is reused while the size stays.
+  if (worker_.submitWith([&](cv::Mat& slot) { bgr.copyTo(slot); }) == 0) {
+    std::lock_guard lock(mutex_);
+    ++counters_.rejected;  // stopping
+    return false;
+  }
   return true;
 }
 
 DisplayCounters ThreadedSink::counters() const {
+  const WorkerCounters w = worker_.counters();
   std::lock_guard lock(mutex_);
-  return counters_;
+  DisplayCounters c = counters_;
+  c.accepted = w.submitted;
+  c.superseded = w.superseded + not_shown_;
+  return c;
 }
 
-DisplayState ThreadedSink::state() const {
-  std::lock_guard lock(mutex_);
-  return state_;
-}
-
-std::string ThreadedSink::stateReason() const {
-  std::lock_guard lock(mutex_);
-  return reason_;
-}
+DeviceStatus ThreadedSink::status() const { return status_.snapshot(); }
 
 std::string ThreadedSink::description() const { return description_; }
 
-void ThreadedSink::fail(DisplayState s, const std::string& why) {
-  std::lock_guard lock(mutex_);
-  if (state_ != DisplayState::Running) return;
-  state_ = s;
-  reason_ = why;
-  // A frame waiting now will never be shown.
-  if (has_pending_) {
-    ++counters_.superseded;
-    has_pending_ = false;
+bool ThreadedSink::drain(std::chrono::milliseconds timeout) { return worker_.waitIdle(timeout); }
+
+void ThreadedSink::fail(DeviceState s, const std::string& why) {
+  {
+    std::lock_guard lock(mutex_);  // one failure at a time: the first sticks
+    if (status_.state() != DeviceState::Running) return;
+    status_.set(s, why);
   }
+  worker_.discardPending();  // a frame waiting now will never be shown
 }
 
-bool ThreadedSink::running() const { return state() == DisplayState::Running; }
+bool ThreadedSink::running() const { return status_.state() == DeviceState::Running; }
 
 void ThreadedSink::setSurfaceSize(int w, int h) {
   std::lock_guard lock(mutex_);
@@ -294,54 +293,30 @@ void ThreadedSink::countModeset() {
   ++counters_.modesets;
 }
 
-void ThreadedSink::requestRedraw() {
-  std::lock_guard lock(mutex_);
-  redraw_ = true;
+void ThreadedSink::requestRedraw() { redraw_ = true; }
+
+void ThreadedSink::tick(bool frame_follows) {
+  poll();
+  if (!running()) return;  // keep answering stop(); nothing more is shown
+  // A frame about to be presented covers the redraw.
+  if (redraw_ && !frame_follows && !current_.empty()) present(current_);
+  redraw_ = false;
 }
 
-void ThreadedSink::run() {
-  try {
-    threadBegin();
-  } catch (const std::exception& e) {
-    fail(DisplayState::Lost, e.what());
-    return;
+std::optional<std::monostate> ThreadedSink::presentFrame(cv::Mat& frame, std::uint64_t seq) {
+  if (!running()) {
+    std::lock_guard lock(mutex_);
+    ++not_shown_;  // taken just as the sink failed
+    return std::nullopt;
   }
-  using Clock = std::chrono::steady_clock;
-  auto last_present = Clock::now() - std::chrono::hours(1);
-  for (;;) {
-    std::uint64_t seq = 0;
-    bool redraw = false;
-    {
-      std::unique_lock lock(mutex_);
-      wake_.wait_for(lock, std::chrono::milliseconds(50), [&] { return stopping_ || has_pending_ || redraw_; });
-      if (stopping_) break;
-      if (has_pending_ && min_interval_.count() > 0) {
-        // Throttled: wait out the interval; frames arriving meanwhile replace this one.
-        const auto next = last_present + std::chrono::duration_cast<Clock::duration>(min_interval_);
-        wake_.wait_until(lock, next, [&] { return stopping_; });
-        if (stopping_) break;
-      }
-      if (has_pending_ && state_ == DisplayState::Running) {
-        std::swap(pending_, current_);
-        has_pending_ = false;
-        seq = pending_seq_;
-      }
-      redraw = redraw_ && !current_.empty();
-      redraw_ = false;
-    }
-    poll();
-    if (!running()) continue;  // keep answering stop(); nothing more is shown
-    if (seq || redraw) {
-      present(current_);
-      last_present = Clock::now();
-      if (seq && running()) {
-        std::lock_guard lock(mutex_);
-        ++counters_.presented;
-        counters_.last_presented = seq;
-      }
-    }
+  present(frame);
+  std::swap(frame, current_);  // kept for redraws; the old buffer goes back to the slot
+  if (running()) {
+    std::lock_guard lock(mutex_);
+    ++counters_.presented;
+    counters_.last_presented = seq;
   }
-  threadEnd();
+  return std::monostate{};
 }
 
 }  // namespace display_detail

@@ -4,10 +4,12 @@
 // GBM (the kiosk, no X server). Both present with EGL + OpenGL on a thread of their
 // own, so show() only copies the frame into a one-slot mailbox: the newest frame
 // wins and a slow display never stalls the pipeline.
+#include <chrono>
 #include <cstdint>
 #include <memory>
 #include <string>
 
+#include "core/device_status.hpp"
 #include "render/egl_context.hpp"  // RenderError
 
 namespace cv {
@@ -35,13 +37,6 @@ struct DisplayOptions {
   double max_fps = 0;                        // presents at most this often (0 = as the display allows)
 };
 
-enum class DisplayState {
-  Running,  // presenting
-  Closed,   // the window was closed (WM_DELETE_WINDOW, destroyed): frames are refused
-  Lost,     // the X connection or the DRM device failed: frames are refused
-};
-const char* toString(DisplayState s);
-
 struct DisplayCounters {
   std::uint64_t accepted = 0;    // frames show() took
   std::uint64_t presented = 0;   // frames drawn and swapped / flipped
@@ -62,9 +57,14 @@ class DisplaySink {
   // refused (wrong type, or the sink is no longer Running).
   virtual bool show(const cv::Mat& bgr) = 0;
   virtual DisplayCounters counters() const = 0;
-  virtual DisplayState state() const = 0;
-  // Why the state is not Running ("" while it is).
-  virtual std::string stateReason() const = 0;
+  // DeviceState::Running (presenting), Closed (the window was closed:
+  // WM_DELETE_WINDOW, destroyed) or Lost (the X connection or the DRM device
+  // failed); frames are refused unless Running. `reason` says why.
+  virtual DeviceStatus status() const = 0;
+  // Waits until every accepted frame was presented or superseded (or the sink
+  // stopped running): the end of a run, before its counters are reported.
+  // False on timeout.
+  virtual bool drain(std::chrono::milliseconds timeout) = 0;
   // "window :0 1280x720" / "kms /dev/dri/card0 Virtual-1 1024x768@60", plus the GL renderer.
   virtual std::string description() const = 0;
 

@@ -191,7 +191,7 @@ bool X11Sink::serverGone() {
 
 void X11Sink::poll() {
   if (serverGone()) {
-    fail(DisplayState::Lost, "X connection to " + name_ + " lost");
+    fail(DeviceState::Lost, "X connection to " + name_ + " lost");
     return;
   }
   Display* d = dpy_.get();
@@ -199,10 +199,10 @@ void X11Sink::poll() {
     XEvent ev;
     XNextEvent(d, &ev);
     if (ev.type == ClientMessage && Atom(ev.xclient.data.l[0]) == wm_delete_) {
-      fail(DisplayState::Closed, "window closed (WM_DELETE_WINDOW)");
+      fail(DeviceState::Closed, "window closed (WM_DELETE_WINDOW)");
     } else if (ev.type == DestroyNotify && ev.xdestroywindow.window == window_->id()) {
       window_->forget();  // already gone: the destructor must not destroy it again
-      fail(DisplayState::Closed, "window destroyed");
+      fail(DeviceState::Closed, "window destroyed");
     } else if (ev.type == ConfigureNotify) {
       setSurfaceSize(ev.xconfigure.width, ev.xconfigure.height);
       requestRedraw();
@@ -210,7 +210,7 @@ void X11Sink::poll() {
       requestRedraw();
     }
   }
-  if (lost_) fail(DisplayState::Lost, "X connection to " + name_ + " lost");
+  if (lost_) fail(DeviceState::Lost, "X connection to " + name_ + " lost");
 }
 
 void X11Sink::present(const cv::Mat& bgr) {
@@ -221,15 +221,15 @@ void X11Sink::present(const cv::Mat& bgr) {
   // Drawing may have talked to the server (drawable validation): look again just
   // before the swap, the one call that must not meet a dead connection.
   if (serverGone()) {
-    fail(DisplayState::Lost, "X connection to " + name_ + " lost");
+    fail(DeviceState::Lost, "X connection to " + name_ + " lost");
     return;
   }
   if (!egl_->swap()) {
     const std::string why = eglErrorText();
     if (lost_) {
-      fail(DisplayState::Lost, "X connection to " + name_ + " lost");
+      fail(DeviceState::Lost, "X connection to " + name_ + " lost");
     } else {
-      fail(DisplayState::Lost, "eglSwapBuffers on " + name_ + ": " + why);
+      fail(DeviceState::Lost, "eglSwapBuffers on " + name_ + ": " + why);
     }
   }
 }

@@ -367,13 +367,24 @@ TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
   EXPECT_NE(refused.output.find("DISPLAY"), std::string::npos) << refused.output;
 
   if (system("command -v Xvfb >/dev/null 2>&1") != 0) GTEST_SKIP() << "Xvfb is not installed";
+  // -displayfd: Xvfb picks a free display and writes its number once it accepts
+  // clients; reading it is the wait (no sleep, no fixed display to collide on).
+  int fds[2];
+  ASSERT_EQ(pipe(fds), 0);
   const pid_t xvfb = fork();
   if (xvfb == 0) {
-    execlp("Xvfb", "Xvfb", ":93", "-screen", "0", "800x600x24", "-nolisten", "tcp", static_cast<char*>(nullptr));
+    close(fds[0]);
+    const std::string fd = std::to_string(fds[1]);
+    execlp("Xvfb", "Xvfb", "-displayfd", fd.c_str(), "-screen", "0", "800x600x24", "-nolisten", "tcp",
+           static_cast<char*>(nullptr));
     _exit(127);
   }
-  std::this_thread::sleep_for(std::chrono::seconds(2));
-  setenv("DISPLAY", ":93", 1);
+  close(fds[1]);
+  std::string number;
+  for (char c; read(fds[0], &c, 1) == 1 && c != '\n';) number += c;  // EOF: Xvfb died
+  close(fds[0]);
+  ASSERT_FALSE(number.empty()) << "Xvfb did not start";
+  setenv("DISPLAY", (":" + number).c_str(), 1);
   const fs::path dir = freshDir("cli-window");
   const auto shown = runCarmd("run --sim --pacing step --frames 10 --set 'overlay.renderer=\"cpu\"' "
                               "--set 'output.display.kind=\"window\"' --record " + dir.string());
@@ -382,12 +393,12 @@ TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
   waitpid(xvfb, nullptr, 0);
   ASSERT_EQ(shown.exit_code, 0) << shown.output;
   const nlohmann::json s = readJson(dir / "summary.json");
+  EXPECT_EQ(s["display"]["state"], "running") << s["display"];
   EXPECT_EQ(s["display"]["accepted"].get<int>(), 10) << s["display"];
   EXPECT_GE(s["display"]["presented"].get<int>(), 1) << s["display"];
-  // Every frame was presented or superseded, but for the newest one, which may still
-  // have been waiting for its present when the run ended.
+  // The run drains the display before its summary: every frame was presented or
+  // superseded by a newer one, the newest one included.
   const int settled = s["display"]["presented"].get<int>() + s["display"]["superseded"].get<int>();
-  EXPECT_GE(settled, 9) << s["display"];
-  EXPECT_LE(settled, 10) << s["display"];
+  EXPECT_EQ(settled, 10) << s["display"];
   fs::remove_all(dir);
 }

@@ -307,7 +307,8 @@ Xvfb* DisplayWindow::xvfb_ = nullptr;
 
 TEST_F(DisplayWindow, ShowsTheFramePixelExactAtOneToOne) {
   auto sink = openDisplay(options("carmd-test-exact", 320, 240));
-  ASSERT_EQ(sink->state(), DisplayState::Running);
+  ASSERT_EQ(sink->status().state, DeviceState::Running);
+  EXPECT_TRUE(sink->status().reason.empty()) << sink->status().reason;
   EXPECT_NE(sink->description().find("window " + xvfb_->display() + " 320x240"), std::string::npos) << sink->description();
   const cv::Mat frame = quadrants(320, 240);
   ASSERT_TRUE(sink->show(frame));
@@ -377,7 +378,8 @@ TEST_F(DisplayWindow, ShowNeverWaitsForASlowPresentAndTheNewestFrameWins) {
   // Blocking on the present would take >= 250 ms per frame (10 s for all).
   EXPECT_LT(worst.count(), 100.0) << "one show() took " << worst.count() << " ms";
   EXPECT_LT(total_ms, 1000.0);
-  ASSERT_TRUE(waitFor([&] { return allPresented(*sink); }, 10s));
+  ASSERT_TRUE(sink->drain(10s)) << "the present thread never settled";
+  ASSERT_TRUE(allPresented(*sink)) << "drained, so the newest frame is on screen";
   const auto c = sink->counters();
   EXPECT_EQ(c.accepted, unsigned(n));
   EXPECT_EQ(c.last_presented, unsigned(n)) << "the newest frame is the one shown last";
@@ -437,9 +439,10 @@ TEST_F(DisplayWindow, ClosingTheWindowIsAStateNotACrash) {
   ev.xclient.data.l[1] = CurrentTime;
   XSendEvent(viewer_->get(), w, False, NoEventMask, &ev);
   XFlush(viewer_->get());
-  ASSERT_TRUE(waitFor([&] { return sink->state() != DisplayState::Running; }, 5s));
-  EXPECT_EQ(sink->state(), DisplayState::Closed);
-  EXPECT_NE(sink->stateReason().find("WM_DELETE_WINDOW"), std::string::npos) << sink->stateReason();
+  ASSERT_TRUE(waitFor([&] { return sink->status().state != DeviceState::Running; }, 5s));
+  EXPECT_EQ(sink->status().state, DeviceState::Closed);
+  EXPECT_NE(sink->status().reason.find("WM_DELETE_WINDOW"), std::string::npos) << sink->status().reason;
+  EXPECT_EQ(sink->status().losses, 0u) << "closed on purpose is no loss";
   EXPECT_FALSE(sink->show(quadrants(160, 120)));
   EXPECT_EQ(sink->counters().rejected, 1u);
 }
@@ -453,10 +456,10 @@ TEST_F(DisplayWindow, WindowDestroyedByAnotherClientIsAState) {
   // Keep feeding meanwhile: swaps on the dead window must not bring the process down.
   ASSERT_TRUE(waitFor([&] {
     sink->show(quadrants(160, 120));
-    return sink->state() != DisplayState::Running;
+    return sink->status().state != DeviceState::Running;
   }, 5s));
-  EXPECT_NE(sink->state(), DisplayState::Running);
-  EXPECT_FALSE(sink->stateReason().empty());
+  EXPECT_NE(sink->status().state, DeviceState::Running);
+  EXPECT_FALSE(sink->status().reason.empty());
   EXPECT_FALSE(sink->show(quadrants(160, 120)));
 }
 
@@ -471,10 +474,12 @@ TEST_F(DisplayWindow, LosingTheXServerIsAStateNotAnExit) {
   own.kill(SIGKILL);
   ASSERT_TRUE(waitFor([&] {
     sink->show(quadrants(160, 120));
-    return sink->state() != DisplayState::Running;
+    return sink->status().state != DeviceState::Running;
   }, 5s)) << "still running after the X server died";
-  EXPECT_EQ(sink->state(), DisplayState::Lost);
-  EXPECT_NE(sink->stateReason().find(own.display()), std::string::npos) << sink->stateReason();
+  EXPECT_EQ(sink->status().state, DeviceState::Lost);
+  EXPECT_NE(sink->status().reason.find(own.display()), std::string::npos) << sink->status().reason;
+  EXPECT_EQ(sink->status().losses, 1u);
+  EXPECT_NE(sink->status().device.find("window " + own.display()), std::string::npos) << sink->status().device;
   EXPECT_FALSE(sink->show(quadrants(160, 120)));
   sink.reset();  // closing over a dead connection returns too
 }
@@ -569,7 +574,7 @@ TEST(DisplayKmsGuest, ScansOutTheFrameLetterboxedAndRestoresTheConsole) {
     if (round == 1) cv::flip(frame, frame, -1);  // rotated: white top-left, red bottom-right
     ASSERT_TRUE(sink->show(frame));
     ASSERT_TRUE(waitFor([&] { return sink->counters().last_presented == unsigned(round + 1); }, 20s))
-        << "not presented: " << toString(sink->state()) << " " << sink->stateReason();
+        << "not presented: " << toString(sink->status().state) << " " << sink->status().reason;
     const Scanout s = readScanout();
     ASSERT_TRUE(s.error.empty()) << s.error;
     ASSERT_EQ(s.bgr.size(), cv::Size(W, H));
@@ -591,7 +596,7 @@ TEST(DisplayKmsGuest, ScansOutTheFrameLetterboxedAndRestoresTheConsole) {
       EXPECT_EQ(cv::countNonZero(s.bgr(cv::Rect(0, 0, W, r.y - 1)).reshape(1)), 0);
     }
   }
-  EXPECT_EQ(sink->state(), DisplayState::Running) << sink->stateReason();
+  EXPECT_EQ(sink->status().state, DeviceState::Running) << sink->status().reason;
   EXPECT_EQ(sink->counters().modesets, 1u) << "frames after the first went by drmModeSetCrtc, not page flips";
   EXPECT_EQ(sink->counters().presented, 2u);
   sink.reset();

@@ -196,9 +196,9 @@ TEST(Worker, IdleTickRunsWithoutRequests) {
   int ticks = 0;
   IntWorker w({.idle_tick = 1ms});
   w.start({.handle = [](int& r, std::uint64_t) -> std::optional<int> { return r; },
-           .tick = [&] {
+           .tick = [&](bool request_follows) {
              std::lock_guard lock(m);
-             ++ticks;
+             if (!request_follows) ++ticks;
              cv.notify_all();
            }});
   std::unique_lock lock(m);
