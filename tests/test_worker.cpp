@@ -225,7 +225,10 @@ void hammer(WorkerOptions options) {
       for (int i = 0; i < kPairs; ++i) {
         const std::uint64_t v = w.submit(int(rng() % 100));
         if (rng() % 3 == 0) std::this_thread::yield();
-        if (v == 0 || !w.waitFor(v, kHang)) ++failures;
+        if (v == 0 || !w.waitFor(v, kHang)) {
+          ++failures;
+          return;  // one lost wake-up fails the test; no need to sit out the rest
+        }
         const auto last = w.latest();
         if (!last || *last < v) ++failures;  // the published result answers v or a newer one
       }
@@ -252,12 +255,15 @@ TEST(Worker, BoundedFifoHandlesEveryRequestInOrderAndMakesTheProducerWait) {
   w.submit(2);
   w.submit(3);  // the queue is full
   std::atomic<std::uint64_t> answered_when_returned{~0ull};
+  std::atomic<bool> returned{false};
   std::thread producer([&] {
     w.submit(4);  // must wait for room
     answered_when_returned = w.counters().answered;
+    returned = true;
   });
   // The producer is waiting inside submit() (the kit counts it) ...
-  while (w.counters().waiting_submits == 0) std::this_thread::yield();
+  while (w.counters().waiting_submits == 0 && !returned) std::this_thread::yield();
+  EXPECT_FALSE(returned) << "submit() returned while the queue was full";
   EXPECT_EQ(w.counters().submitted, 3u) << "4 is not queued while the queue is full";
   // ... and returns only once the worker took 2, which it does after answering 1.
   gate.release(1);
