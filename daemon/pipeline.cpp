@@ -133,6 +133,8 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       {"stopped_by_signal", stop.load()},
   });
   if (tracker) summary["registration"] = trackerSummary(*tracker);
+  // Every accepted frame presented or superseded before the display's counters are read.
+  if (p.display) p.display->drain(std::chrono::seconds(5));
   if (!p.devices.empty()) summary["devices"] = devicesJson(p.devices);
   if (p.renderer) summary["layer"] = layerSummary(*p.renderer);
   if (recorder) {

@@ -47,26 +47,6 @@ std::unique_ptr<DisplaySink> openDisplaySink(const Config& config) {
   return openDisplay(d);
 }
 
-// TODO(merge): the sinks' own status() once branch worker lands.
-DeviceStatus statusOf(const drivers::V4l2OutputSink& out) {
-  DeviceStatus s;
-  s.device = out.format().path;
-  s.state = out.state() == drivers::OutputState::Ready ? DeviceState::Running : DeviceState::Lost;
-  s.reason = out.lastError();
-  s.reopens = out.counters().reopens;
-  s.errors = out.counters().errors;
-  return s;
-}
-DeviceStatus statusOf(const DisplaySink& display) {
-  DeviceStatus s;
-  s.device = display.description();
-  s.state = display.state() == DisplayState::Running ? DeviceState::Running
-            : display.state() == DisplayState::Closed ? DeviceState::Closed
-                                                      : DeviceState::Lost;
-  s.reason = display.stateReason();
-  return s;
-}
-
 }  // namespace
 
 PipelineBuilder::PipelineBuilder(const RunOptions& options) : options_(options) {
@@ -151,7 +131,7 @@ Pipeline PipelineBuilder::build() {
   const Config& config = options_.config;
   pipeline_.v4l2_out = openV4l2Output(config);
   if (drivers::V4l2OutputSink* out = pipeline_.v4l2_out.get()) {
-    device({"v4l2_output", [out] { return statusOf(*out); }, [out] {
+    device({"v4l2_output", [out] { return out->status(); }, [out] {
               const drivers::OutputCounters oc = out->counters();
               return nlohmann::json{{"submitted", oc.submitted}, {"written", oc.written},
                                     {"superseded", oc.superseded}, {"not_ready", oc.not_ready},
@@ -160,7 +140,7 @@ Pipeline PipelineBuilder::build() {
   }
   pipeline_.display = openDisplaySink(config);
   if (DisplaySink* display = pipeline_.display.get()) {
-    device({"display", [display] { return statusOf(*display); }, [display] {
+    device({"display", [display] { return display->status(); }, [display] {
               const DisplayCounters dc = display->counters();
               return nlohmann::json{{"accepted", dc.accepted}, {"presented", dc.presented},
                                     {"superseded", dc.superseded}, {"rejected", dc.rejected}};
