@@ -22,23 +22,38 @@ DeviceStatusCell::DeviceStatusCell(std::string device) {
   status_.t_changed_ns = monotonicNowNs();
 }
 
-void DeviceStatusCell::set(DeviceState state, std::string reason) {
-  std::lock_guard lock(mutex_);
-  status_.reason = std::move(reason);
+void DeviceStatusCell::change(DeviceState state) {
   if (state == status_.state) return;
   if (state == DeviceState::Lost) ++status_.losses;
-  if (state == DeviceState::Running &&
-      (status_.state == DeviceState::Lost || status_.state == DeviceState::Reopening))
-    ++status_.reopens;
+  if (state == DeviceState::NoSignal) ++status_.no_signals;
   status_.state = state;
   ++status_.transitions;
   status_.t_changed_ns = monotonicNowNs();
 }
 
-void DeviceStatusCell::error(std::string reason) {
+void DeviceStatusCell::set(DeviceState state, std::string reason) {
+  std::lock_guard lock(mutex_);
+  if (status_.state == DeviceState::Stopped) return;
+  if (state == DeviceState::Lost && !reason.empty() && state != status_.state) status_.last_error = reason;
+  status_.reason = std::move(reason);
+  change(state);
+}
+
+void DeviceStatusCell::opened() {
+  std::lock_guard lock(mutex_);
+  if (status_.state == DeviceState::Stopped) return;
+  ++status_.opens;
+  const bool after_loss = status_.state == DeviceState::Lost;
+  if (after_loss) ++status_.reopens;
+  status_.reason.clear();
+  change(after_loss ? DeviceState::Reopening : DeviceState::Opening);
+}
+
+void DeviceStatusCell::error(std::string what) {
   std::lock_guard lock(mutex_);
   ++status_.errors;
-  status_.reason = std::move(reason);
+  if (status_.state != DeviceState::Running) status_.reason = what;
+  status_.last_error = std::move(what);
 }
 
 void DeviceStatusCell::setDevice(std::string device) {
@@ -56,7 +71,11 @@ DeviceState DeviceStatusCell::state() const {
   return status_.state;
 }
 
-Backoff::Backoff(BackoffOptions options) : options_(options), current_(options.initial) {}
+Backoff::Backoff(BackoffOptions options) : options_(options) {
+  options_.initial = std::max(options_.initial, std::chrono::milliseconds(1));
+  options_.max = std::max(options_.max, options_.initial);
+  current_ = options_.initial;
+}
 
 std::chrono::milliseconds Backoff::next() {
   const auto delay = current_;

@@ -15,13 +15,13 @@
 namespace carmd {
 
 enum class DeviceState : std::uint8_t {
-  Opening,    // not yet open (first open, or enumerating for a device that is not there yet)
+  Opening,    // first open: not there yet, or open and no data yet
   Running,    // open and delivering (or accepting) data
-  NoSignal,   // open, but nothing arrives (grabber without video, link without samples)
+  NoSignal,   // open, but nothing arrives (grabber without video, link without frames)
   Lost,       // gone or failed; reopening with backoff
-  Reopening,  // a reopen is being tried now
+  Reopening,  // reopened after a loss, no data yet
   Closed,     // ended on purpose or by the other side (window closed); not reopened
-  Stopped,    // stop() was called
+  Stopped,    // stop() was called; final
 };
 std::string_view toString(DeviceState state);  // "opening", "running", "no-signal", ...
 
@@ -31,36 +31,48 @@ std::string_view toString(DeviceState state);  // "opening", "running", "no-sign
 struct DeviceStatus {
   std::string device;          // what it is: "/dev/video0", "udp 127.0.0.1:5005", "window :0"
   DeviceState state = DeviceState::Opening;
-  std::string reason;          // why it is not Running ("" while it is); the last error otherwise
+  std::string reason;          // why it is not Running ("" while it is)
+  std::string last_error;      // the newest error or loss reason; kept after the device recovers
   std::uint64_t transitions = 0;  // state changes
+  std::uint64_t opens = 0;        // successful opens, the first included
+  std::uint64_t reopens = 0;      // successful opens after a loss
   std::uint64_t losses = 0;       // times it went Lost
-  std::uint64_t reopens = 0;      // successful reopens after a loss
-  std::uint64_t errors = 0;       // errors counted by the device (each also sets `reason`)
+  std::uint64_t no_signals = 0;   // times it went NoSignal
+  std::uint64_t errors = 0;       // failed opens and other errors that do not change the state
   TimeNs t_changed_ns = 0;        // monotonic time of the last state change
 };
 
 // The holder: the device's thread sets states, any thread reads a snapshot.
+// Once Stopped it stays Stopped (a late set() from the device thread is ignored).
 class DeviceStatusCell {
  public:
   explicit DeviceStatusCell(std::string device = {});
 
-  // Changes state; `reason` is kept (pass "" for Running). Going Lost counts a
-  // loss, Lost/Reopening -> Running a reopen. Setting the same state only updates the reason.
+  // Changes state with its reason (pass none for Running). Going Lost counts a
+  // loss and makes `reason` the last error; going NoSignal counts a no-signal.
+  // Setting the same state only updates the reason.
   void set(DeviceState state, std::string reason = {});
-  // Counts an error without changing state.
-  void error(std::string reason);
+  // The device opened: counts an open (a reopen when it was Lost) and goes
+  // Opening, or Reopening after a loss, until the device calls set(Running).
+  void opened();
+  // Counts an error without changing state; it becomes the last error, and the
+  // reason unless the device is Running.
+  void error(std::string what);
   void setDevice(std::string device);
 
   DeviceStatus snapshot() const;
   DeviceState state() const;
 
  private:
+  void change(DeviceState state);  // with mutex_ held
+
   mutable std::mutex mutex_;
   DeviceStatus status_;
 };
 
 // Reconnect backoff: the first retry after `initial`, doubling up to `max`;
-// reset() after a success.
+// reset() after a success. `initial` is at least 1 ms (a retry loop never
+// spins) and `max` at least `initial`.
 struct BackoffOptions {
   std::chrono::milliseconds initial{100};
   std::chrono::milliseconds max{2000};

@@ -14,6 +14,7 @@ add_executable(carmd_unit_tests
   test_xa_run.cpp
   test_vtk_centerlines.cpp
   test_refine.cpp
+  test_device_status.cpp
 )
 target_link_libraries(carmd_unit_tests PRIVATE carmd_core carmd_sim carmd_render carmd_drivers carmd_registration GTest::gtest_main ${OpenCV_LIBS}
                                                ZLIB::ZLIB DCMTK::DCMTK)
