@@ -16,7 +16,7 @@
 #include "daemon/config.hpp"
 #include "daemon/pipeline.hpp"
 #include "daemon/register.hpp"
-#include "drivers/angulation_link.hpp"
+#include "drivers/angulation_sender.hpp"
 #include "drivers/device_inventory.hpp"
 #include "drivers/xa_run.hpp"
 #include "registration/vessel_model_io.hpp"

@@ -415,16 +415,17 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   sinks.display = display.get();
   sinks.device_summary = [&] {
     const drivers::CaptureCounters cc = frame_source.counters();
-    const drivers::LinkStatus ls = carm_source->status();
+    const DeviceStatus cs = frame_source.status();
+    const drivers::LinkStatus ls = carm_source->linkStatus();
     nlohmann::json d = {
-        {"capture", {{"device", frame_source.format().path}, {"state", toString(frame_source.state())},
+        {"capture", {{"device", frame_source.format().path}, {"state", toString(cs.state)},
                      {"frames", cc.frames}, {"drops", cc.drops}, {"corrupt", cc.corrupt}, {"wrong_size", cc.wrong_size},
-                     {"reopens", cc.reopens}, {"no_signal", cc.no_signal}, {"dequeue_stamped", cc.dequeue_stamped},
-                     {"last_error", frame_source.lastError()}}},
+                     {"reopens", cs.reopens}, {"no_signal", cs.no_signals}, {"dequeue_stamped", cc.dequeue_stamped},
+                     {"last_error", cs.last_error}}},
         {"angulation", {{"link", carm_source->name()}, {"health", toString(ls.health)},
-                        {"last_problem", ls.last_problem}}},
+                        {"last_problem", carm_source->status().last_error}, {"last_rejection", ls.last_rejection}}},
     };
-    if (hid) d["mirror"] = {{"state", toString(hid->state())}, {"problem", hid->lastProblem()}};
+    if (hid) d["mirror"] = {{"state", toString(hid->status().state)}, {"problem", hid->status().reason}};
     if (v4l2_out) d["v4l2_output"] = outputSummary(config, *v4l2_out);
     return d;
   };

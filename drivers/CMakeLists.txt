@@ -5,7 +5,10 @@ add_library(carmd_drivers
   # C-arm angulation link: our own wire protocol (docs/angulation-protocol.md) over
   # a serial line (termios) or UDP; plain POSIX/Linux APIs.
   angulation_protocol.cpp
+  angulation_clock.cpp
   angulation_link.cpp
+  angulation_sender.cpp
+  raw_serial.cpp
   # HID mirror control: descriptor parser, hid-recorder reader, mapping, hidapi source.
   hid_descriptor.cpp
   hid_recording.cpp

@@ -234,30 +234,16 @@ std::unique_ptr<HidBackend> makeHidapiBackend() { return std::make_unique<Hidapi
 
 // ---- the source --------------------------------------------------------------------------
 
-const char* toString(HidSourceState state) {
-  switch (state) {
-    case HidSourceState::Waiting:
-      return "waiting";
-    case HidSourceState::Open:
-      return "open";
-    case HidSourceState::Lost:
-      return "lost";
-    case HidSourceState::Stopped:
-      return "stopped";
-  }
-  return "?";
-}
-
 HidMirrorSource::HidMirrorSource(HidSourceConfig config, std::unique_ptr<HidBackend> backend)
-    : config_(std::move(config)), backend_(std::move(backend)), backoff_(config_.reconnect_initial) {
+    : config_(std::move(config)),
+      backend_(std::move(backend)),
+      backoff_(config_.reconnect_backoff),
+      status_(config_.selector.describe()) {
   if (!backend_) throw std::invalid_argument("HidMirrorSource: no HID backend");
   // One byte more than the longest report there can be, so an oversized one shows as such.
   buffer_.resize(kHidMaxReportBytes + 1);
   // A zero timeout would make hid_read_timeout() poll and the reading thread spin.
   config_.read_timeout_ms = std::max(config_.read_timeout_ms, 1);
-  config_.reconnect_initial = std::max(config_.reconnect_initial, std::chrono::milliseconds(1));
-  config_.reconnect_max = std::max(config_.reconnect_max, config_.reconnect_initial);
-  backoff_ = config_.reconnect_initial;
 }
 
 HidMirrorSource::~HidMirrorSource() = default;
@@ -266,11 +252,10 @@ std::string HidMirrorSource::name() const { return "hid-mirror " + config_.selec
 
 void HidMirrorSource::stop() {
   stop_ = true;
+  status_.set(DeviceState::Stopped);
   { std::lock_guard lock(mutex_); }  // a waitBackoff() between its check and its wait sees it
   stop_cv_.notify_all();
 }
-
-HidSourceState HidMirrorSource::state() const { return state_.load(); }
 
 HidSourceCounters HidMirrorSource::counters() const {
   std::lock_guard lock(mutex_);
@@ -287,15 +272,9 @@ std::optional<HidDeviceClass> HidMirrorSource::deviceClass() const {
   return device_class_;
 }
 
-std::string HidMirrorSource::lastProblem() const {
-  std::lock_guard lock(mutex_);
-  return last_problem_;
-}
-
-void HidMirrorSource::setProblem(std::string problem) {
-  std::lock_guard lock(mutex_);
+void HidMirrorSource::connectFailed(std::string problem) {
   // While lost, keep saying why the device went away.
-  last_problem_ = loss_reason_.empty() || problem == loss_reason_ ? std::move(problem) : loss_reason_ + "; " + problem;
+  status_.error(loss_reason_.empty() ? std::move(problem) : loss_reason_ + "; " + problem);
 }
 
 std::optional<MirrorInput> HidMirrorSource::next() {
@@ -318,27 +297,22 @@ std::optional<MirrorInput> HidMirrorSource::next() {
     if (n == 0) continue;
     if (n < 0) {
       loss_reason_ = "lost: read: " + connection_->lastError();
-      setProblem(loss_reason_);
-      {
-        std::lock_guard lock(mutex_);
-        ++counters_.read_errors;
-      }
       connection_.reset();
-      state_ = HidSourceState::Lost;
-      backoff_ = config_.reconnect_initial;
+      status_.set(DeviceState::Lost, loss_reason_);
+      backoff_.reset();
       continue;
     }
     handleReport(std::span<const std::uint8_t>(buffer_.data(), static_cast<std::size_t>(n)), t_read);
   }
   connection_.reset();
-  state_ = HidSourceState::Stopped;
+  status_.set(DeviceState::Stopped);
   return std::nullopt;
 }
 
 bool HidMirrorSource::connect() {
   const auto chosen = selectHidDevice(backend_->enumerate(), config_.selector);
   if (!chosen) {
-    setProblem("no HID device matches " + config_.selector.describe());
+    connectFailed("no HID device matches " + config_.selector.describe());
     return false;
   }
   std::optional<HidReportDescriptor> descriptor;
@@ -346,7 +320,7 @@ bool HidMirrorSource::connect() {
     descriptor = HidReportDescriptor::parse(backend_->reportDescriptor(chosen->path));
   } catch (const std::exception& e) {  // HidDeviceError or HidDescriptorError
     const std::string what = e.what();
-    setProblem(what.rfind(chosen->path, 0) == 0 ? what : chosen->path + ": " + what);
+    connectFailed(what.rfind(chosen->path, 0) == 0 ? what : chosen->path + ": " + what);
     std::lock_guard lock(mutex_);
     ++counters_.descriptor_errors;
     return false;
@@ -354,7 +328,7 @@ bool HidMirrorSource::connect() {
   std::string error;
   auto connection = backend_->open(chosen->path, error);
   if (!connection) {
-    setProblem(chosen->path + ": cannot open: " + error);
+    connectFailed(chosen->path + ": cannot open: " + error);
     return false;
   }
   const HidClassification classification = classifyHidDevice(*descriptor, chosen->product);
@@ -364,24 +338,21 @@ bool HidMirrorSource::connect() {
   connection_ = std::move(connection);
   {
     std::lock_guard lock(mutex_);
-    ++counters_.connects;
-    if (was_open_) ++counters_.reconnects;
     device_ = chosen;
     device_class_ = classification.device_class;
-    last_problem_.clear();
   }
   loss_reason_.clear();
-  was_open_ = true;
-  backoff_ = config_.reconnect_initial;
-  state_ = HidSourceState::Open;
+  backoff_.reset();
+  status_.setDevice(chosen->path);
+  status_.opened();
+  status_.set(DeviceState::Running);  // reading reports (a mouse sends none until it moves)
   return true;
 }
 
 void HidMirrorSource::waitBackoff() {
-  if (!was_open_) state_ = HidSourceState::Waiting;
+  const auto delay = backoff_.next();
   std::unique_lock lock(mutex_);
-  stop_cv_.wait_for(lock, backoff_, [this] { return stop_.load(); });
-  backoff_ = std::min(backoff_ * 2, config_.reconnect_max);
+  stop_cv_.wait_for(lock, delay, [this] { return stop_.load(); });
 }
 
 void HidMirrorSource::handleReport(std::span<const std::uint8_t> bytes, TimeNs t_ns) {
@@ -408,7 +379,7 @@ void HidMirrorSource::handleReport(std::span<const std::uint8_t> bytes, TimeNs t
     // Decoded despite trailing bytes: still worth counting.
     if (report.ok() && report.report && bytes.size() > report.report->byteLength(descriptor_->usesReportIds()))
       ++counters_.oversized_reports;
-    if (!report.ok()) last_problem_ = report.error;
+    if (!report.ok()) counters_.last_report_problem = report.error;
   }
   if (report.ok()) pending_ = mapper_->map(report, t_ns);
 }

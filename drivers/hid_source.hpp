@@ -3,7 +3,7 @@
 // SpaceMouse) read through hidapi's hidraw backend. The report descriptor comes from the
 // hidraw node itself (Debian 12's hidapi 0.13 has no hid_get_report_descriptor), so any
 // device is decoded by its own layout. Hot-plug: a read error or a vanished device makes
-// the source "lost"; it re-enumerates with backoff until a device matching the same
+// the source Lost; it re-enumerates with backoff until a device matching the same
 // selector is back and re-reads its descriptor. The mirror pose lives in MirrorController,
 // so it simply holds meanwhile.
 #include <atomic>
@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "core/device_status.hpp"
 #include "core/mirror_controller.hpp"
 #include "core/source.hpp"
 #include "drivers/hid_descriptor.hpp"
@@ -99,26 +100,18 @@ class HidBackend {
 };
 std::unique_ptr<HidBackend> makeHidapiBackend();
 
-enum class HidSourceState : std::uint8_t {
-  Waiting,  // no device yet: enumerating with backoff
-  Open,     // reading reports
-  Lost,     // the device went away: enumerating with backoff until it is back
-  Stopped,
-};
-const char* toString(HidSourceState state);
-
 struct HidSourceConfig {
   HidSelector selector;
   // Overrides the class's defaults (defaultHidMirrorMapping of the classified device).
   std::optional<HidMirrorMapping> mapping;
   int read_timeout_ms = 50;  // bounds how long stop() waits for a blocked read (at least 1)
-  std::chrono::milliseconds reconnect_initial{100};
-  std::chrono::milliseconds reconnect_max{2000};  // backoff doubles up to this
+  BackoffOptions reconnect_backoff;  // between enumerations while no device is open
   // Reports longer than the descriptor says are refused (and counted) by default; true
   // decodes their first bytes as the kernel does.
   bool accept_oversized_reports = false;
 };
 
+// Connects, reconnects and read errors (losses) are the device's (DeviceStatus).
 struct HidSourceCounters {
   std::uint64_t reports = 0;  // read from the device
   std::uint64_t decoded_reports = 0;
@@ -126,10 +119,8 @@ struct HidSourceCounters {
   std::uint64_t oversized_reports = 0;  // refused, or decoded with accept_oversized_reports
   std::uint64_t unknown_id_reports = 0;
   std::uint64_t events = 0;      // MirrorInput handed out
-  std::uint64_t connects = 0;    // successful opens, the first included
-  std::uint64_t reconnects = 0;  // opens after a loss
-  std::uint64_t read_errors = 0;
   std::uint64_t descriptor_errors = 0;  // descriptors that could not be read or parsed
+  std::string last_report_problem;      // why the newest report that did not decode did not
 };
 
 class HidMirrorSource final : public Source<MirrorInput> {
@@ -144,18 +135,19 @@ class HidMirrorSource final : public Source<MirrorInput> {
   std::optional<MirrorInput> next() override;
   void stop() override;
 
-  // Thread-safe snapshots.
-  HidSourceState state() const;
+  // Thread-safe snapshots. status(): Opening (no device yet: enumerating with backoff;
+  // the reason says why the last try failed), Running (reading reports), Lost (the
+  // device went away: enumerating with backoff until it is back), Stopped.
+  DeviceStatus status() const { return status_.snapshot(); }
   HidSourceCounters counters() const;
   std::optional<HidDeviceInfo> device() const;        // the device open now or last
   std::optional<HidDeviceClass> deviceClass() const;  // of that device
-  std::string lastProblem() const;                    // why the last connect or read failed
 
  private:
   bool connect();      // reading thread: enumerate, read the descriptor, open
   void waitBackoff();  // reading thread: sleeps, returns early on stop()
   void handleReport(std::span<const std::uint8_t> bytes, TimeNs t_ns);
-  void setProblem(std::string problem);
+  void connectFailed(std::string problem);
 
   HidSourceConfig config_;
   std::unique_ptr<HidBackend> backend_;
@@ -166,18 +158,16 @@ class HidMirrorSource final : public Source<MirrorInput> {
   std::vector<MirrorInput> pending_;
   std::size_t pending_next_ = 0;
   std::vector<std::uint8_t> buffer_;
-  std::chrono::milliseconds backoff_;
-  bool was_open_ = false;
+  Backoff backoff_;
   std::string loss_reason_;  // why the open device was lost, until it is back
 
   std::atomic<bool> stop_{false};
-  std::atomic<HidSourceState> state_{HidSourceState::Waiting};
+  DeviceStatusCell status_;
   mutable std::mutex mutex_;  // guards the members below and the stop wait
   std::condition_variable stop_cv_;
   HidSourceCounters counters_;
   std::optional<HidDeviceInfo> device_;
   std::optional<HidDeviceClass> device_class_;
-  std::string last_problem_;
 };
 
 }  // namespace carmd::drivers

@@ -244,17 +244,6 @@ SequenceTracker::Step SequenceTracker::observe(std::uint32_t driver_sequence) {
   return step;
 }
 
-std::string_view toString(CaptureState state) {
-  switch (state) {
-    case CaptureState::Opening: return "opening";
-    case CaptureState::Streaming: return "streaming";
-    case CaptureState::NoSignal: return "no-signal";
-    case CaptureState::DeviceLost: return "device-lost";
-    case CaptureState::Stopped: return "stopped";
-  }
-  return "?";
-}
-
 // ---- the device ---------------------------------------------------------------
 
 namespace {
@@ -405,7 +394,10 @@ struct V4l2CaptureSource::Device {
 // ---- the source ---------------------------------------------------------------
 
 V4l2CaptureSource::V4l2CaptureSource(V4l2CaptureOptions options)
-    : options_(std::move(options)), stop_fd_(::eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK)) {
+    : options_(std::move(options)),
+      stop_fd_(::eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK)),
+      backoff_(options_.reopen_backoff),
+      status_(options_.device) {
   if (stop_fd_ < 0) throw V4l2Error("V4L2 capture " + options_.device + ": eventfd: " + errnoText(errno));
   try {
     device_ = Device::open(options_);
@@ -414,6 +406,8 @@ V4l2CaptureSource::V4l2CaptureSource(V4l2CaptureOptions options)
     throw;
   }
   format_ = device_->format;
+  status_.setDevice(format_.path);
+  status_.opened();
 }
 
 V4l2CaptureSource::~V4l2CaptureSource() {
@@ -425,14 +419,13 @@ std::string V4l2CaptureSource::name() const { return "v4l2:" + options_.device; 
 
 void V4l2CaptureSource::stop() {
   stopped_ = true;
-  state_ = CaptureState::Stopped;
+  status_.set(DeviceState::Stopped);
   const std::uint64_t one = 1;
   [[maybe_unused]] const auto n = ::write(stop_fd_, &one, sizeof one);
 }
 
 CaptureCounters V4l2CaptureSource::counters() const {
-  return {counters_.frames.load(),  counters_.drops.load(),     counters_.corrupt.load(),
-          counters_.wrong_size.load(), counters_.reopens.load(), counters_.no_signal.load(),
+  return {counters_.frames.load(), counters_.drops.load(), counters_.corrupt.load(), counters_.wrong_size.load(),
           counters_.dequeue_stamped.load()};
 }
 
@@ -441,14 +434,9 @@ V4l2CaptureFormat V4l2CaptureSource::format() const {
   return format_;
 }
 
-std::string V4l2CaptureSource::lastError() const {
-  std::lock_guard lock(info_mutex_);
-  return last_error_;
-}
-
-void V4l2CaptureSource::setError(std::string message) {
-  std::lock_guard lock(info_mutex_);
-  last_error_ = std::move(message);
+void V4l2CaptureSource::lose(std::string message) {
+  status_.set(DeviceState::Lost, std::move(message));
+  device_.reset();
 }
 
 bool V4l2CaptureSource::waitStopped(TimeNs timeout_ns) const {
@@ -461,22 +449,21 @@ bool V4l2CaptureSource::waitStopped(TimeNs timeout_ns) const {
 }
 
 bool V4l2CaptureSource::reopenUntilBack() {
-  TimeNs backoff = options_.reopen_backoff_min_ns;
-  while (!waitStopped(backoff)) {
+  while (!waitStopped(std::chrono::duration_cast<std::chrono::nanoseconds>(backoff_.next()).count())) {
     try {
       device_ = Device::open(options_);
     } catch (const V4l2Error& e) {
-      setError(e.what());
-      backoff = std::min(backoff * 2, options_.reopen_backoff_max_ns);
+      status_.error(e.what());
       continue;
     }
     {
       std::lock_guard lock(info_mutex_);
       format_ = device_->format;
     }
+    backoff_.reset();
     sequence_.restart();
-    ++counters_.reopens;
-    if (!stopped_) state_ = CaptureState::Opening;
+    status_.setDevice(device_->format.path);
+    status_.opened();
     return true;
   }
   return false;
@@ -494,15 +481,14 @@ std::optional<Frame> V4l2CaptureSource::next() {
     const int ready = ::poll(fds, 2, std::max(watchdog_ms, 1));
     if (ready < 0) {
       if (errno == EINTR) continue;
-      setError("V4L2 capture " + f.path + ": poll: " + errnoText(errno));
-      state_ = CaptureState::DeviceLost;
-      device_.reset();
+      lose("V4L2 capture " + f.path + ": poll: " + errnoText(errno));
       continue;
     }
     if (fds[1].revents) break;  // stop()
     if (ready == 0) {
       // Watchdog: streaming, but nothing for N frame intervals.
-      if (state_.exchange(CaptureState::NoSignal) != CaptureState::NoSignal) ++counters_.no_signal;
+      status_.set(DeviceState::NoSignal, "V4L2 capture " + f.path + ": no frame for " + std::to_string(watchdog_ms) +
+                                             " ms");
       continue;
     }
 
@@ -514,11 +500,9 @@ std::optional<Frame> V4l2CaptureSource::next() {
       // Woken without a buffer (e.g. an event) is fine; POLLERR without one is a
       // queue the driver has given up on (vb2's fatal error): it would spin here.
       if (err == EAGAIN && !(fds[0].revents & (POLLERR | POLLHUP | POLLNVAL))) continue;
-      setError("V4L2 capture " + f.path + ": VIDIOC_DQBUF: " + errnoText(err) +
-               (meansDeviceLost(err) ? " (device lost)" : ""));
       // Whatever it was, the stream is unusable: close and reopen.
-      state_ = CaptureState::DeviceLost;
-      device_.reset();
+      lose("V4L2 capture " + f.path + ": VIDIOC_DQBUF: " + errnoText(err) +
+           (meansDeviceLost(err) ? " (device lost)" : ""));
       continue;
     }
     const TimeNs dequeued_ns = monotonicNowNs();
@@ -534,10 +518,7 @@ std::optional<Frame> V4l2CaptureSource::next() {
     // it a copy so the dequeued timestamp, sequence and flags stay ours.
     v4l2_buffer requeue = buf;
     if (xioctl(dev.fd, VIDIOC_QBUF, &requeue) != 0) {
-      const int err = errno;
-      setError("V4L2 capture " + f.path + ": VIDIOC_QBUF: " + errnoText(err));
-      state_ = CaptureState::DeviceLost;
-      device_.reset();
+      lose("V4L2 capture " + f.path + ": VIDIOC_QBUF: " + errnoText(errno));
       continue;
     }
 
@@ -577,10 +558,10 @@ std::optional<Frame> V4l2CaptureSource::next() {
     frame.corrupt = !image || (buf.flags & V4L2_BUF_FLAG_ERROR) != 0;
     if (frame.corrupt) ++counters_.corrupt;
     ++counters_.frames;
-    if (!stopped_) state_ = CaptureState::Streaming;
+    status_.set(DeviceState::Running);
     return frame;
   }
-  state_ = CaptureState::Stopped;
+  status_.set(DeviceState::Stopped);
   return std::nullopt;
 }
 

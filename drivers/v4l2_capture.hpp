@@ -1,8 +1,8 @@
 #pragma once
 // The frame grabber through V4L2: a Source<Frame> on a capture node
 // (MMAP streaming, poll + VIDIOC_DQBUF, copy out, re-queue at once).
-// Faults are states, not exceptions: a silent device is "no signal", a vanished
-// one is "device lost" and is reopened with backoff until it is back.
+// Faults are states (DeviceStatus), not exceptions: a silent device is NoSignal, a
+// vanished one is Lost and is reopened with backoff until it is back.
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
@@ -14,6 +14,7 @@
 #include <string_view>
 #include <vector>
 
+#include "core/device_status.hpp"
 #include "core/image.hpp"
 #include "core/source.hpp"
 #include "core/time.hpp"
@@ -83,8 +84,7 @@ struct V4l2CaptureOptions {
   int buffers = 4;  // MMAP buffers requested (at least 4)
   // Watchdog: no frame for this many frame intervals -> "no signal".
   double no_signal_after_intervals = 5.0;
-  TimeNs reopen_backoff_min_ns = 100 * kNsPerMs;
-  TimeNs reopen_backoff_max_ns = 2 * kNsPerS;
+  BackoffOptions reopen_backoff;  // between reopen attempts after a loss
 };
 
 // What the device actually gave after VIDIOC_S_FMT / VIDIOC_S_PARM.
@@ -103,22 +103,15 @@ struct V4l2CaptureFormat {
   bool kernel_timestamps = false;  // V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC seen on buffers
 };
 
-enum class CaptureState {
-  Opening,     // opened, streaming, no frame yet
-  Streaming,   // frames arriving
-  NoSignal,    // streaming but no frame for the watchdog's interval
-  DeviceLost,  // ENODEV/EIO or similar: closed, reopening with backoff
-  Stopped,     // stop() was called
-};
-std::string_view toString(CaptureState state);
-
+// The device's state (status()): Opening (streaming, no frame yet), Running (frames
+// arriving), NoSignal (no frame for the watchdog's interval), Lost (ENODEV, EIO or
+// similar: closed, reopening with backoff), Reopening (back, no frame yet), Stopped.
+// Reopens and no-signal episodes are counted there; these are the frames'.
 struct CaptureCounters {
   std::uint64_t frames = 0;      // frames returned by next(), corrupt ones included
   std::uint64_t drops = 0;       // driver sequence numbers never seen
   std::uint64_t corrupt = 0;     // frames returned with Frame::corrupt (wrong size included)
   std::uint64_t wrong_size = 0;  // bytesused did not match the negotiated format
-  std::uint64_t reopens = 0;     // successful reopens after a loss
-  std::uint64_t no_signal = 0;   // times the watchdog went off
   std::uint64_t dequeue_stamped = 0;  // frames stamped at dequeue (no kernel monotonic timestamp)
 };
 
@@ -138,15 +131,14 @@ class V4l2CaptureSource final : public Source<Frame> {
   std::optional<Frame> next() override;
   void stop() override;
 
-  CaptureState state() const { return state_.load(); }
+  DeviceStatus status() const { return status_.snapshot(); }
   CaptureCounters counters() const;
   V4l2CaptureFormat format() const;
-  std::string lastError() const;
 
  private:
   struct Device;  // an open, streaming node: fd and mapped buffers
   bool reopenUntilBack();
-  void setError(std::string message);
+  void lose(std::string message);  // the stream is unusable: close, reopen later
   // Blocks until stop() or `timeout_ns`; true when stopped.
   bool waitStopped(TimeNs timeout_ns) const;
 
@@ -154,16 +146,15 @@ class V4l2CaptureSource final : public Source<Frame> {
   const int stop_fd_;  // eventfd: stop() wakes poll()
   std::unique_ptr<Device> device_;  // touched only by the thread in next()
   SequenceTracker sequence_;
-  std::atomic<CaptureState> state_{CaptureState::Opening};
+  Backoff backoff_;  // touched only by the thread in next()
+  DeviceStatusCell status_;
   std::atomic<bool> stopped_{false};
 
   struct AtomicCounters {
-    std::atomic<std::uint64_t> frames{0}, drops{0}, corrupt{0}, wrong_size{0}, reopens{0}, no_signal{0},
-        dequeue_stamped{0};
+    std::atomic<std::uint64_t> frames{0}, drops{0}, corrupt{0}, wrong_size{0}, dequeue_stamped{0};
   } counters_;
   mutable std::mutex info_mutex_;
   V4l2CaptureFormat format_;
-  std::string last_error_;
 };
 
 // Capture nodes the kernel offers: path, card, bus_info (for "which name do I

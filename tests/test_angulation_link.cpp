@@ -30,6 +30,7 @@
 #include "core/geometry.hpp"
 #include "core/time.hpp"
 #include "drivers/angulation_link.hpp"
+#include "drivers/angulation_sender.hpp"
 #include "drivers/angulation_protocol.hpp"
 
 namespace carmd::drivers {
@@ -318,8 +319,7 @@ SerialAngulationConfig ptyConfig(const std::string& path) {
   SerialAngulationConfig c;
   c.device_path = path;
   c.baud = 115200;
-  c.reopen_initial_ns = 10 * kNsPerMs;
-  c.reopen_max_ns = 100 * kNsPerMs;
+  c.reopen_backoff = {10ms, 100ms};
   c.link.stale_after_ns = 30 * kNsPerS;  // tests of staleness set their own
   return c;
 }
@@ -831,8 +831,10 @@ TEST(SerialAngulationLink, PtyCarriesFramesAndCountsNoise) {
   Pty pty;
   SerialAngulationSource source(ptyConfig(pty.path()));
   pty.closeSlave();
-  EXPECT_EQ(source.status().counters.opens, 1u);
-  EXPECT_EQ(source.health(), LinkHealth::Stale);  // open, nothing yet
+  EXPECT_EQ(source.status().opens, 1u);
+  EXPECT_EQ(source.status().state, DeviceState::Opening);  // open, nothing yet
+  EXPECT_EQ(source.status().device, pty.path());
+  EXPECT_EQ(source.health(), LinkHealth::Stale);
   EXPECT_EQ(source.name(), "carm-serial:" + pty.path());
 
   Collector collector(source);
@@ -847,7 +849,7 @@ TEST(SerialAngulationLink, PtyCarriesFramesAndCountsNoise) {
   sender.sendBytes(noise);
   EXPECT_EQ(streamTrajectory(sender, second, options), 25u);
 
-  ASSERT_TRUE(collector.waitForCount(50)) << source.status().last_problem;
+  ASSERT_TRUE(collector.waitForCount(50)) << source.status().reason;
   const TimeNs after = monotonicNowNs();
   const auto samples = collector.samples();
   ASSERT_EQ(samples.size(), 50u);
@@ -861,13 +863,14 @@ TEST(SerialAngulationLink, PtyCarriesFramesAndCountsNoise) {
       EXPECT_GE(samples[i].t_ns, samples[i - 1].t_ns);
     }
   }
-  const LinkStatus status = source.status();
+  EXPECT_EQ(source.status().state, DeviceState::Running);
+  const LinkStatus status = source.linkStatus();
   EXPECT_EQ(status.counters.frames.garbage_bytes, noise.size());
   EXPECT_EQ(status.counters.frames.crc_failures, 0u);
   EXPECT_EQ(status.counters.frames.missed_frames, 0u);
   EXPECT_EQ(status.counters.samples_delivered, 50u);
   EXPECT_EQ(status.counters.bytes_received, 50 * wire::kSampleFrameBytes + noise.size());
-  EXPECT_EQ(status.counters.losses, 0u);
+  EXPECT_EQ(source.status().losses, 0u);
   ASSERT_TRUE(status.clock_offset_ns.has_value());
   ASSERT_TRUE(status.last_usable_receive_ns.has_value());
   EXPECT_GE(*status.last_usable_receive_ns, samples.back().t_ns);
@@ -877,6 +880,7 @@ TEST(SerialAngulationLink, StaleOnceSamplesStopComing) {
   Pty pty;
   SerialAngulationConfig config = ptyConfig(pty.path());
   config.link.stale_after_ns = 150 * kNsPerMs;
+  config.link.no_signal_after_ns = 400 * kNsPerMs;
   SerialAngulationSource source(config);
   Collector collector(source);
   FdAngulationSender sender(pty.master(), FdOwnership::Borrowed);
@@ -886,19 +890,26 @@ TEST(SerialAngulationLink, StaleOnceSamplesStopComing) {
   });
   ASSERT_TRUE(eventually([&] { return source.health() == LinkHealth::Receiving; }));
   EXPECT_TRUE(source.isLive());
+  EXPECT_EQ(source.status().state, DeviceState::Running);
   streamer.request_stop();
   streamer.join();
 
   ASSERT_TRUE(eventually([&] { return source.health() == LinkHealth::Stale; }));
-  const LinkStatus status = source.status();
+  const LinkStatus status = source.linkStatus();
   const TimeNs seen_stale_by = monotonicNowNs();
   ASSERT_TRUE(status.last_usable_receive_ns.has_value());
   EXPECT_EQ(status.health, LinkHealth::Stale);
   EXPECT_GT(seen_stale_by - *status.last_usable_receive_ns, config.link.stale_after_ns);
   EXPECT_FALSE(source.isLive());
   EXPECT_GT(collector.count(), 0u);
-  EXPECT_EQ(status.counters.losses, 0u);  // stale, not lost: the pty stayed open
-  EXPECT_EQ(status.counters.opens, 1u);
+  // Nothing at all for no_signal_after_ns: the device has no signal (the geometry
+  // went stale long before).
+  ASSERT_TRUE(eventually([&] { return source.status().state == DeviceState::NoSignal; }));
+  const DeviceStatus device = source.status();
+  EXPECT_NE(device.reason.find("no valid frame"), std::string::npos) << device.reason;
+  EXPECT_EQ(device.no_signals, 1u);
+  EXPECT_EQ(device.losses, 0u);  // stale, not lost: the pty stayed open
+  EXPECT_EQ(device.opens, 1u);
 }
 
 TEST(SerialAngulationLink, WriterClosingIsLostThenTheReturningDeviceIsReopened) {
@@ -920,16 +931,18 @@ TEST(SerialAngulationLink, WriterClosingIsLostThenTheReturningDeviceIsReopened) 
   ASSERT_TRUE(eventually([&] { return source.health() == LinkHealth::Lost; }));
   pty.reset();
   std::filesystem::remove(link);
-  ASSERT_TRUE(eventually([&] { return source.status().counters.open_failures >= 1; }));
-  LinkStatus lost = source.status();
-  EXPECT_EQ(lost.health, LinkHealth::Lost);
-  EXPECT_EQ(lost.counters.losses, 1u);
-  EXPECT_NE(lost.last_problem.find("carm-by-id"), std::string::npos) << lost.last_problem;
+  ASSERT_TRUE(eventually([&] { return source.status().errors >= 1; }));  // a failed reopen
+  EXPECT_EQ(source.linkStatus().health, LinkHealth::Lost);
+  const DeviceStatus lost = source.status();
+  EXPECT_EQ(lost.state, DeviceState::Lost);
+  EXPECT_EQ(lost.losses, 1u);
+  EXPECT_NE(lost.reason.find("carm-by-id"), std::string::npos) << lost.reason;
+  EXPECT_NE(lost.last_error.find("carm-by-id"), std::string::npos) << lost.last_error;
 
   // Plugged back in: a new tty behind the same stable name.
   Pty replugged;
   pointSymlink(link, replugged.path());
-  ASSERT_TRUE(eventually([&] { return source.status().counters.opens >= 2; }));
+  ASSERT_TRUE(eventually([&] { return source.status().opens >= 2; }));
   replugged.closeSlave();
   EXPECT_NE(source.health(), LinkHealth::Lost);
   const auto after = distinctAngulations(5, 20.0);
@@ -943,8 +956,12 @@ TEST(SerialAngulationLink, WriterClosingIsLostThenTheReturningDeviceIsReopened) 
   for (std::size_t i = 0; i < 5; ++i) EXPECT_TRUE(sameAngulation(samples[5 + i].value, after[i]));
   // The new connection starts fresh: new clock origin, no "missed" frames.
   EXPECT_GT(samples[5].t_ns, samples[4].t_ns);
-  EXPECT_EQ(source.status().counters.frames.missed_frames, 0u);
-  EXPECT_EQ(source.status().counters.opens, 2u);
+  EXPECT_EQ(source.linkStatus().counters.frames.missed_frames, 0u);
+  const DeviceStatus back = source.status();
+  EXPECT_EQ(back.state, DeviceState::Running);
+  EXPECT_EQ(back.opens, 2u);
+  EXPECT_EQ(back.reopens, 1u);
+  EXPECT_EQ(back.losses, 1u);
 }
 
 TEST(SerialAngulationLink, BytesQueuedBeforeOpeningAreDropped) {
@@ -967,9 +984,9 @@ TEST(SerialAngulationLink, BytesQueuedBeforeOpeningAreDropped) {
   FdAngulationSender sender(pty.master(), FdOwnership::Borrowed);
   sender.sendSample(workedExampleSample().angulation, 1'000);
   ASSERT_TRUE(collector.waitForCount(1));
-  ASSERT_TRUE(eventually([&] { return source.status().counters.bytes_received >= wire::kSampleFrameBytes; }));
+  ASSERT_TRUE(eventually([&] { return source.linkStatus().counters.bytes_received >= wire::kSampleFrameBytes; }));
   EXPECT_TRUE(sameAngulation(collector.samples()[0].value, workedExampleSample().angulation));
-  EXPECT_EQ(source.status().counters.bytes_received, wire::kSampleFrameBytes);
+  EXPECT_EQ(source.linkStatus().counters.bytes_received, wire::kSampleFrameBytes);
 }
 
 TEST(SerialAngulationLink, AbsentDeviceIsLostNotAnError) {
@@ -977,10 +994,12 @@ TEST(SerialAngulationLink, AbsentDeviceIsLostNotAnError) {
   std::unique_ptr<SerialAngulationSource> source;
   ASSERT_NO_THROW(source = std::make_unique<SerialAngulationSource>(config));
   EXPECT_EQ(source->health(), LinkHealth::Lost);
-  EXPECT_EQ(source->status().counters.open_failures, 1u);
-  EXPECT_NE(source->status().last_problem.find("No such file"), std::string::npos);
+  EXPECT_EQ(source->status().state, DeviceState::Opening);  // never opened yet
+  EXPECT_EQ(source->status().errors, 1u);
+  EXPECT_EQ(source->status().opens, 0u);
+  EXPECT_NE(source->status().reason.find("No such file"), std::string::npos);
   Collector collector(*source);
-  ASSERT_TRUE(eventually([&] { return source->status().counters.open_failures >= 3; }));  // it keeps trying
+  ASSERT_TRUE(eventually([&] { return source->status().errors >= 3; }));  // it keeps trying
   collector.stopAndJoin();
   EXPECT_EQ(collector.count(), 0u);
 }
@@ -1034,7 +1053,7 @@ TEST(SerialAngulationLink, InterruptedSystemCallsAreRetried) {
   EXPECT_FALSE(collector.ended());  // signals did not end the stream
   const auto samples = collector.samples();
   for (std::size_t i = 0; i < sent.size(); ++i) EXPECT_TRUE(sameAngulation(samples[i].value, sent[i]));
-  EXPECT_EQ(source.status().counters.losses, 0u);
+  EXPECT_EQ(source.status().losses, 0u);
 }
 
 // ---- UDP over loopback ----------------------------------------------------------------------
@@ -1063,8 +1082,10 @@ TEST(UdpAngulationLink, LoopbackCarriesSamplesAndHeartbeats) {
     EXPECT_TRUE(sameAngulation(samples[i].value, sent[i])) << i;
     EXPECT_GE(samples[i].t_ns, before);
   }
-  const LinkStatus status = source.status();
+  const LinkStatus status = source.linkStatus();
   EXPECT_EQ(status.health, LinkHealth::Receiving);  // stale_after is 30 s here
+  EXPECT_EQ(source.status().state, DeviceState::Running);
+  EXPECT_EQ(source.status().device, "udp 127.0.0.1:" + std::to_string(source.boundPort()));
   const AngulationLinkSource& link = source;  // what the daemon holds, whatever the transport
   EXPECT_TRUE(link.isLive());
   EXPECT_GE(status.counters.frames.heartbeats, 1u);
@@ -1087,17 +1108,18 @@ TEST(UdpAngulationLink, NoiseAndTruncatedDatagramsAreGarbageAndRejectionsShow) {
   Angulation bad = workedExampleSample().angulation;
   bad.secondary_deg = 120.0;
   sender.sendSample(bad, 1'000);
-  ASSERT_TRUE(eventually([&] { return source.status().counters.frames.out_of_range == 1; }));
+  ASSERT_TRUE(eventually([&] { return source.linkStatus().counters.frames.out_of_range == 1; }));
   EXPECT_EQ(source.health(), LinkHealth::OutOfRange);  // within stale_after (30 s)
-  EXPECT_NE(source.status().last_problem.find("secondary_deg"), std::string::npos);
+  EXPECT_NE(source.linkStatus().last_rejection.find("secondary_deg"), std::string::npos);
+  EXPECT_EQ(source.status().errors, 0u) << "a rejected sample is data quality, not a device error";
   EXPECT_EQ(collector.count(), 0u);  // rejected samples never become geometry
 
   sender.sendSample(workedExampleSample().angulation, 2'000);
   ASSERT_TRUE(collector.waitForCount(1));
   EXPECT_TRUE(sameAngulation(collector.samples()[0].value, workedExampleSample().angulation));
   EXPECT_EQ(source.health(), LinkHealth::Receiving);
-  EXPECT_EQ(source.status().counters.frames.garbage_bytes, noise.size() + kWorkedExampleFrame.size());
-  EXPECT_EQ(source.status().counters.frames.samples, 1u);
+  EXPECT_EQ(source.linkStatus().counters.frames.garbage_bytes, noise.size() + kWorkedExampleFrame.size());
+  EXPECT_EQ(source.linkStatus().counters.frames.samples, 1u);
 }
 
 TEST(UdpAngulationLink, StopReturnsFromABlockedNext) {

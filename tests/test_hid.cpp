@@ -1087,8 +1087,7 @@ HidSourceConfig fastConfig(const std::string& selector) {
   HidSourceConfig c;
   c.selector = HidSelector::parse(selector);
   c.read_timeout_ms = 5;
-  c.reconnect_initial = std::chrono::milliseconds(2);
-  c.reconnect_max = std::chrono::milliseconds(10);
+  c.reconnect_backoff = {std::chrono::milliseconds(2), std::chrono::milliseconds(10)};
   return c;
 }
 }  // namespace
@@ -1106,7 +1105,7 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
                 rollerReport(0x01, 10, 0),  // drag: orbit
                 std::nullopt};              // unplugged
   HidMirrorSource source(fastConfig("0b33:1004"), std::make_unique<FakeBackend>(hid));
-  EXPECT_EQ(source.state(), HidSourceState::Waiting);
+  EXPECT_EQ(source.status().state, DeviceState::Opening);
   const TimeNs before = monotonicNowNs();
   const auto orbit = source.next();
   const TimeNs after = monotonicNowNs();
@@ -1115,7 +1114,7 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
   EXPECT_GT(orbit->a, 0.0);
   EXPECT_GE(orbit->t_ns, before);
   EXPECT_LE(orbit->t_ns, after);
-  EXPECT_EQ(source.state(), HidSourceState::Open);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
   EXPECT_EQ(source.deviceClass(), HidDeviceClass::Mouse);
   ASSERT_TRUE(source.device());
   EXPECT_EQ(source.device()->path, "/dev/hidraw4");
@@ -1126,7 +1125,9 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
   EXPECT_EQ(c.oversized_reports, 1u);
   EXPECT_EQ(c.unknown_id_reports, 1u);
   EXPECT_EQ(c.events, 1u);
-  EXPECT_EQ(c.connects, 1u);
+  EXPECT_FALSE(c.last_report_problem.empty()) << "the reports that did not decode say why";
+  EXPECT_EQ(source.status().opens, 1u);
+  EXPECT_EQ(source.status().reopens, 0u);
 
   // Unplug: the device leaves the enumeration; the next read fails; the source is lost and
   // waits. Replugged (as another node): it reconnects, re-reads the descriptor and goes on.
@@ -1137,12 +1138,12 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
   std::optional<MirrorInput> after_replug;
   std::thread reader([&] { after_replug = source.next(); });
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
-  while (source.state() != HidSourceState::Lost && std::chrono::steady_clock::now() < deadline)
+  while (source.status().state != DeviceState::Lost && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  EXPECT_EQ(source.state(), HidSourceState::Lost);
-  EXPECT_NE(source.lastProblem().find("device disconnected"), std::string::npos) << source.lastProblem();
+  EXPECT_EQ(source.status().state, DeviceState::Lost);
+  EXPECT_NE(source.status().reason.find("device disconnected"), std::string::npos) << source.status().reason;
   std::this_thread::sleep_for(std::chrono::milliseconds(30));
-  EXPECT_EQ(source.state(), HidSourceState::Lost) << "still waiting for the device";
+  EXPECT_EQ(source.status().state, DeviceState::Lost) << "still waiting for the device";
   {
     std::lock_guard lock(hid->mutex);
     HidDeviceInfo back = kRoller;
@@ -1154,11 +1155,13 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
   reader.join();
   ASSERT_TRUE(after_replug);
   EXPECT_EQ(after_replug->action, MirrorAction::SnapAlign);
-  EXPECT_EQ(source.state(), HidSourceState::Open);
-  c = source.counters();
-  EXPECT_EQ(c.read_errors, 1u);
-  EXPECT_EQ(c.connects, 2u);
-  EXPECT_EQ(c.reconnects, 1u);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
+  const DeviceStatus status = source.status();
+  EXPECT_EQ(status.losses, 1u) << "the one read error";
+  EXPECT_EQ(status.opens, 2u);
+  EXPECT_EQ(status.reopens, 1u);
+  EXPECT_TRUE(status.reason.empty()) << status.reason;
+  EXPECT_NE(status.last_error.find("device disconnected"), std::string::npos) << status.last_error;
   EXPECT_EQ(source.device()->path, "/dev/hidraw5");
   std::lock_guard lock(hid->mutex);
   EXPECT_EQ(hid->descriptor_reads, 2);
@@ -1167,20 +1170,19 @@ TEST(HidMirrorSource, ReadsDecodesCountsAndSurvivesReplug) {
 TEST(HidMirrorSource, StopEndsAWaitingSourceQuickly) {
   auto hid = std::make_shared<FakeHid>();
   HidSourceConfig cfg = fastConfig("dead:beef");
-  cfg.reconnect_initial = std::chrono::milliseconds(1000);  // stop() must not wait this out
-  cfg.reconnect_max = std::chrono::milliseconds(5000);
+  cfg.reconnect_backoff = {std::chrono::milliseconds(1000), std::chrono::milliseconds(5000)};  // stop() must not wait this out
   HidMirrorSource source(cfg, std::make_unique<FakeBackend>(hid));
   std::optional<MirrorInput> result = MirrorInput{};
   std::thread reader([&] { result = source.next(); });
   std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  EXPECT_EQ(source.state(), HidSourceState::Waiting);
-  EXPECT_NE(source.lastProblem().find("no HID device matches dead:beef"), std::string::npos) << source.lastProblem();
+  EXPECT_EQ(source.status().state, DeviceState::Opening);
+  EXPECT_NE(source.status().reason.find("no HID device matches dead:beef"), std::string::npos) << source.status().reason;
   const auto t0 = std::chrono::steady_clock::now();
   source.stop();
   reader.join();
   EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::milliseconds(500));
   EXPECT_FALSE(result.has_value());
-  EXPECT_EQ(source.state(), HidSourceState::Stopped);
+  EXPECT_EQ(source.status().state, DeviceState::Stopped);
 }
 
 TEST(HidMirrorSource, StopEndsABlockedRead) {
@@ -1191,7 +1193,7 @@ TEST(HidMirrorSource, StopEndsABlockedRead) {
   std::optional<MirrorInput> result = MirrorInput{};
   std::thread reader([&] { result = source.next(); });
   std::this_thread::sleep_for(std::chrono::milliseconds(30));
-  EXPECT_EQ(source.state(), HidSourceState::Open);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
   source.stop();
   reader.join();
   EXPECT_FALSE(result.has_value());
@@ -1207,8 +1209,8 @@ TEST(HidMirrorSource, DescriptorFailuresAreCountedAndRetried) {
   while (source.counters().descriptor_errors < 2 && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
   EXPECT_GE(source.counters().descriptor_errors, 2u);
-  EXPECT_EQ(source.state(), HidSourceState::Waiting);
-  EXPECT_NE(source.lastProblem().find("/dev/hidraw4"), std::string::npos) << source.lastProblem();
+  EXPECT_EQ(source.status().state, DeviceState::Opening);
+  EXPECT_NE(source.status().reason.find("/dev/hidraw4"), std::string::npos) << source.status().reason;
   {
     std::lock_guard lock(hid->mutex);
     hid->descriptors[kRoller.path] = {0x05, 0x01, 0xB4};  // Pop without Push
@@ -1216,8 +1218,8 @@ TEST(HidMirrorSource, DescriptorFailuresAreCountedAndRetried) {
   const auto until = source.counters().descriptor_errors + 2;
   while (source.counters().descriptor_errors < until && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  EXPECT_NE(source.lastProblem().find("Pop without Push"), std::string::npos) << source.lastProblem();
-  EXPECT_EQ(source.counters().connects, 0u);
+  EXPECT_NE(source.status().reason.find("Pop without Push"), std::string::npos) << source.status().reason;
+  EXPECT_EQ(source.status().opens, 0u);
   {
     std::lock_guard lock(hid->mutex);
     hid->descriptors[kRoller.path] = readHidRecording(kRollerMouse).devices.at(0).descriptor;

@@ -40,6 +40,7 @@
 #include "core/geometry.hpp"
 #include "core/time.hpp"
 #include "drivers/angulation_link.hpp"
+#include "drivers/angulation_sender.hpp"
 #include "drivers/angulation_protocol.hpp"
 
 using namespace carmd;
@@ -332,7 +333,9 @@ bool waitFor(Pred pred, std::chrono::milliseconds timeout) {
   return true;
 }
 
-std::string describe(const LinkStatus& s) {
+std::string describe(const AngulationLinkSource& source) {
+  const LinkStatus s = source.linkStatus();
+  const DeviceStatus d = source.status();
   const auto& c = s.counters;
   const auto& f = c.frames;
   return std::string("health ") + toString(s.health) + ", bytes " + std::to_string(c.bytes_received) + ", frames " +
@@ -340,8 +343,9 @@ std::string describe(const LinkStatus& s) {
          std::to_string(c.samples_delivered) + "), heartbeats " + std::to_string(f.heartbeats) + ", garbage " +
          std::to_string(f.garbage_bytes) + ", crc " + std::to_string(f.crc_failures) + ", bad headers " +
          std::to_string(f.bad_headers) + ", out of range " + std::to_string(f.out_of_range) + ", missed " +
-         std::to_string(f.missed_frames) + ", opens " + std::to_string(c.opens) + ", losses " +
-         std::to_string(c.losses) + ", last problem '" + s.last_problem + "'";
+         std::to_string(f.missed_frames) + ", state " + std::string(toString(d.state)) + ", opens " +
+         std::to_string(d.opens) + ", losses " + std::to_string(d.losses) + ", reason '" + d.reason +
+         "', last error '" + d.last_error + "', last rejection '" + s.last_rejection + "'";
 }
 
 // The rig's /init sets CARMD_HIL_GUEST, and CARMD_HIL_ANGULATION_TTY when run-hil.sh
@@ -449,10 +453,11 @@ TEST_F(HilAngulation, GuestSerialPortOpensRawAndIsStaleWithoutAFeed) {
     config.device_path = tty_;
     config.baud = baud;
     SerialAngulationSource source(config);
-    const LinkStatus s = source.status();
-    ASSERT_EQ(s.counters.opens, 1u) << baud << ": " << describe(s);
-    EXPECT_EQ(s.counters.open_failures, 0u);
-    EXPECT_EQ(s.health, LinkHealth::Stale) << describe(s);
+    const LinkStatus s = source.linkStatus();
+    ASSERT_EQ(source.status().opens, 1u) << baud << ": " << describe(source);
+    EXPECT_EQ(source.status().errors, 0u);
+    EXPECT_EQ(source.status().state, DeviceState::Opening) << describe(source);
+    EXPECT_EQ(s.health, LinkHealth::Stale) << describe(source);
     EXPECT_EQ(source.name(), "carm-serial:" + tty_);
     // What the source set, read back from the kernel's tty.
     const int fd = ::open(tty_.c_str(), O_RDONLY | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);  // root: past TIOCEXCL
@@ -492,7 +497,7 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
   config.device_path = tty_;
   config.baud = hilfeed::kBaud;
   SerialAngulationSource source(config);
-  ASSERT_EQ(source.status().counters.opens, 1u) << describe(source.status());
+  ASSERT_EQ(source.status().opens, 1u) << describe(source);
   EXPECT_EQ(source.health(), LinkHealth::Stale);
   const TimeNs stale_after = config.link.stale_after_ns;
   Collector collector(source);
@@ -501,12 +506,12 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
   const auto t_a = Clock::now();
   ASSERT_TRUE(command(cmd, hilfeed::kCommandA)) << std::strerror(errno);
   ASSERT_TRUE(waitFor([&] { return collector.count() >= expected_a.samples; }, 30s))
-      << "burst A: " << collector.count() << " of " << expected_a.samples << " samples; " << describe(source.status());
+      << "burst A: " << collector.count() << " of " << expected_a.samples << " samples; " << describe(source);
   const double burst_a_s = std::chrono::duration<double>(Clock::now() - t_a).count();
   // Once the feed stops, no longer live: stale after stale_after_ns without a sample.
-  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Stale; }, 5s)) << describe(source.status());
+  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Stale; }, 5s)) << describe(source);
   {
-    const LinkStatus s = source.status();
+    const LinkStatus s = source.linkStatus();
     ASSERT_TRUE(s.last_usable_receive_ns);
     EXPECT_GE(monotonicNowNs() - *s.last_usable_receive_ns, stale_after);
     EXPECT_FALSE(source.isLive());
@@ -514,7 +519,8 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
     EXPECT_EQ(s.counters.frames.crc_failures, expected_a.crc_failures);
     EXPECT_EQ(s.counters.frames.garbage_bytes, expected_a.garbage_bytes);
     EXPECT_EQ(s.counters.bytes_received, wire_a.size());
-    EXPECT_NE(s.last_problem.find("secondary_deg"), std::string::npos) << "the rejected sample says why: " << s.last_problem;
+    EXPECT_NE(s.last_rejection.find("secondary_deg"), std::string::npos)
+        << "the rejected sample says why: " << s.last_rejection;
   }
   std::this_thread::sleep_for(300ms);  // silence stays silence
   EXPECT_EQ(collector.count(), expected_a.samples);
@@ -522,13 +528,13 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
 
   // ---- burst B: live again, then stale again
   ASSERT_TRUE(command(cmd, hilfeed::kCommandB)) << std::strerror(errno);
-  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Receiving; }, 10s)) << describe(source.status());
+  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Receiving; }, 10s)) << describe(source);
   ASSERT_TRUE(waitFor([&] { return collector.count() >= expected.samples; }, 30s))
-      << "burst B: " << collector.count() << " of " << expected.samples << " samples; " << describe(source.status());
-  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Stale; }, 5s)) << describe(source.status());
+      << "burst B: " << collector.count() << " of " << expected.samples << " samples; " << describe(source);
+  ASSERT_TRUE(waitFor([&] { return source.health() == LinkHealth::Stale; }, 5s)) << describe(source);
 
   // ---- what came out
-  const LinkStatus s = source.status();
+  const LinkStatus s = source.linkStatus();
   std::vector<Timed<Angulation>> samples;
   std::vector<LinkHealth> healths;
   {
@@ -536,7 +542,7 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
     samples = collector.samples;
     healths = collector.healths;
   }
-  ASSERT_EQ(samples.size(), expected.samples) << describe(s);
+  ASSERT_EQ(samples.size(), expected.samples) << describe(source);
   long previous_k = -1;
   std::vector<long> missing;
   std::size_t equal_times = 0;
@@ -597,12 +603,12 @@ TEST_F(HilAngulation, FeederSamplesArriveInOrderWithFaultsCountedAndGoStale) {
   EXPECT_EQ(got.missed_frames, expected.missed_frames);
   EXPECT_EQ(s.counters.bytes_received, wire_a.size() + wire_b.size()) << "the UART lost or added no byte";
   EXPECT_EQ(s.counters.samples_delivered, expected.samples);
-  EXPECT_EQ(s.counters.opens, 1u);
-  EXPECT_EQ(s.counters.losses, 0u);
+  EXPECT_EQ(source.status().opens, 1u);
+  EXPECT_EQ(source.status().losses, 0u);
   ASSERT_TRUE(s.last_heartbeat);
   EXPECT_EQ(s.last_heartbeat->status, angulation_wire::kStatusGeometryAvailable);
   std::printf("[ info ] burst A arrived in %.2f s; %zu samples mapped to the time of the one before; %s\n",
-              burst_a_s, equal_times, describe(s).c_str());
+              burst_a_s, equal_times, describe(source).c_str());
 }
 
 #endif  // CARMD_HIL_ANGULATION_FEEDER

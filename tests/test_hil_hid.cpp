@@ -252,8 +252,8 @@ struct SourceRun {
   bool waitReports(std::uint64_t n, std::chrono::milliseconds timeout) {
     return waitFor([&] { return source.counters().reports >= n; }, timeout);
   }
-  bool waitState(HidSourceState s, std::chrono::milliseconds timeout) {
-    return waitFor([&] { return source.state() == s; }, timeout);
+  bool waitState(DeviceState s, std::chrono::milliseconds timeout) {
+    return waitFor([&] { return source.status().state == s; }, timeout);
   }
 
   HidMirrorSource source;
@@ -266,18 +266,18 @@ HidSourceConfig configFor(const std::string& selector) {
   HidSourceConfig c;
   c.selector = HidSelector::parse(selector);
   c.read_timeout_ms = 20;
-  c.reconnect_initial = 20ms;
-  c.reconnect_max = 200ms;  // a re-created device is found within ~0.2 s
+  c.reconnect_backoff = {20ms, 200ms};  // a re-created device is found within ~0.2 s
   return c;
 }
 
 std::string describe(const HidMirrorSource& s) {
   const auto c = s.counters();
-  return std::string("state ") + toString(s.state()) + ", reports " + std::to_string(c.reports) + " (decoded " +
-         std::to_string(c.decoded_reports) + ", short " + std::to_string(c.short_reports) + ", oversized " +
-         std::to_string(c.oversized_reports) + "), events " + std::to_string(c.events) + ", connects " +
-         std::to_string(c.connects) + ", reconnects " + std::to_string(c.reconnects) + ", read errors " +
-         std::to_string(c.read_errors) + ", last problem: '" + s.lastProblem() + "'";
+  const DeviceStatus d = s.status();
+  return std::string("state ") + std::string(toString(d.state)) + ", reports " + std::to_string(c.reports) +
+         " (decoded " + std::to_string(c.decoded_reports) + ", short " + std::to_string(c.short_reports) +
+         ", oversized " + std::to_string(c.oversized_reports) + "), events " + std::to_string(c.events) + ", opens " +
+         std::to_string(d.opens) + ", reopens " + std::to_string(d.reopens) + ", losses " + std::to_string(d.losses) +
+         ", reason: '" + d.reason + "', last error: '" + d.last_error + "'";
 }
 
 // RollerMouse report 1: 8 buttons, X/Y 16 bit, wheel 8 bit, consumer 0xFF00, 8 vendor bytes.
@@ -352,7 +352,7 @@ TEST_F(HilHid, RollerMouseRecordingReplaysThroughHidrawWithItsTiming) {
   snap_on_left.snap_align_button = 1;
   config.mapping = snap_on_left;
   SourceRun run(config);
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
 
   // What hidapi enumerated and the kernel gives back for the node.
   const auto info = run.source.device();
@@ -391,9 +391,9 @@ TEST_F(HilHid, RollerMouseRecordingReplaysThroughHidrawWithItsTiming) {
   EXPECT_EQ(c.decoded_reports, 6u);
   EXPECT_EQ(c.short_reports + c.oversized_reports + c.unknown_id_reports, 0u);
   EXPECT_EQ(c.events, 2u);
-  EXPECT_EQ(c.connects, 1u);
-  EXPECT_EQ(c.reconnects, 0u);
-  EXPECT_EQ(c.read_errors, 0u);
+  EXPECT_EQ(run.source.status().opens, 1u);
+  EXPECT_EQ(run.source.status().reopens, 0u);
+  EXPECT_EQ(run.source.status().losses, 0u);
 }
 
 // Synthetic reports on the RollerMouse, default mouse mapping: a left drag orbits with the
@@ -408,7 +408,7 @@ TEST_F(HilHid, RollerMouseDragOrbitsWithTheConfiguredSignAndGain) {
   auto uhid = makeDevice(rollerMouseSpec(dev));
   ASSERT_TRUE(uhid);
   SourceRun run(configFor("0b33:1004"));  // no mapping override: the class default
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
   const auto descriptor = HidReportDescriptor::parse(dev.descriptor);
   const HidMirrorMapping mapping = defaultHidMirrorMapping(HidDeviceClass::Mouse, &descriptor);
   ASSERT_EQ(mapping.orbit_button, 1);
@@ -471,7 +471,7 @@ TEST_F(HilHid, RollerMouseDestroyedMidStreamIsLostThenReconnects) {
   auto first = makeDevice(spec);
   ASSERT_TRUE(first);
   SourceRun run(configFor("0b33:1004"));
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
   const std::string first_path = run.source.device()->path;
 
   std::mutex device_mutex;
@@ -503,14 +503,14 @@ TEST_F(HilHid, RollerMouseDestroyedMidStreamIsLostThenReconnects) {
     std::lock_guard lock(device_mutex);
     ASSERT_TRUE(first->destroy());
   }
-  ASSERT_TRUE(run.waitState(HidSourceState::Lost, 5s)) << describe(run.source);
-  EXPECT_NE(run.source.lastProblem().find("lost"), std::string::npos) << run.source.lastProblem();
-  EXPECT_EQ(run.source.counters().read_errors, 1u);
+  ASSERT_TRUE(run.waitState(DeviceState::Lost, 5s)) << describe(run.source);
+  EXPECT_NE(run.source.status().reason.find("lost"), std::string::npos) << run.source.status().reason;
+  EXPECT_EQ(run.source.status().losses, 1u);
   const std::size_t events_at_loss = run.count();
   // Nothing to find meanwhile: the source stays Lost, nothing comes out.
   std::this_thread::sleep_for(400ms);
-  EXPECT_EQ(run.source.state(), HidSourceState::Lost) << describe(run.source);
-  EXPECT_EQ(run.source.counters().reconnects, 0u);
+  EXPECT_EQ(run.source.status().state, DeviceState::Lost) << describe(run.source);
+  EXPECT_EQ(run.source.status().reopens, 0u);
   EXPECT_GT(refused.load(), 0u) << "the streamer kept writing into the destroyed device";
   EXPECT_LE(run.count(), events_at_loss + 1);
 
@@ -521,18 +521,19 @@ TEST_F(HilHid, RollerMouseDestroyedMidStreamIsLostThenReconnects) {
     std::lock_guard lock(device_mutex);
     current = second.get();
   }
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
   const std::size_t events_at_reconnect = run.count();
   ASSERT_TRUE(run.waitEvents(events_at_reconnect + 5, 10s)) << describe(run.source);
   streaming = false;
   streamer.join();
 
   const auto c = run.source.counters();
-  EXPECT_EQ(c.connects, 2u);
-  EXPECT_EQ(c.reconnects, 1u);
-  EXPECT_EQ(c.read_errors, 1u);
+  const DeviceStatus d = run.source.status();
+  EXPECT_EQ(d.opens, 2u);
+  EXPECT_EQ(d.reopens, 1u);
+  EXPECT_EQ(d.losses, 1u);
   EXPECT_EQ(c.descriptor_errors, 0u);
-  EXPECT_TRUE(run.source.lastProblem().empty()) << run.source.lastProblem();
+  EXPECT_TRUE(d.reason.empty()) << d.reason;
   const auto info = run.source.device();
   ASSERT_TRUE(info);
   EXPECT_EQ(info->vendor_id, 0x0B33);
@@ -562,7 +563,7 @@ TEST_F(HilHid, WirelessReceiverWithReportIdsDecodesAndMaps) {
   auto uhid = makeDevice(spec);
   ASSERT_TRUE(uhid);
   SourceRun run(configFor("045e:0745"));
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
   EXPECT_EQ(run.source.deviceClass(), HidDeviceClass::WirelessReceiver);
   const auto info = run.source.device();
   ASSERT_TRUE(info);
@@ -619,7 +620,7 @@ TEST_F(HilHid, WiredMouseWithoutReportIdsTiltsAndZooms) {
   auto uhid = makeDevice(spec);
   ASSERT_TRUE(uhid);
   SourceRun run(configFor("045e:0040"));
-  ASSERT_TRUE(run.waitState(HidSourceState::Open, 10s)) << describe(run.source);
+  ASSERT_TRUE(run.waitState(DeviceState::Running, 10s)) << describe(run.source);
   EXPECT_EQ(run.source.deviceClass(), HidDeviceClass::Mouse);
   const auto descriptor = HidReportDescriptor::parse(spec.descriptor);
   const HidMirrorMapping mapping = defaultHidMirrorMapping(HidDeviceClass::Mouse, &descriptor);

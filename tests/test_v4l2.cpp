@@ -451,7 +451,7 @@ TEST_F(Hil, VividGreyCaptureHasKernelTimestampsAndSequence) {
   EXPECT_EQ(c.wrong_size, 0u);
   EXPECT_EQ(c.dequeue_stamped, 0u) << "vivid stamps buffers with CLOCK_MONOTONIC";
   EXPECT_TRUE(source.format().kernel_timestamps);
-  EXPECT_EQ(source.state(), CaptureState::Streaming);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
   std::uint64_t gaps = 0;
   for (int i = 0; i < n; ++i) {
     const Frame& fr = frames[i];
@@ -542,18 +542,18 @@ TEST_F(Hil, VividDroppedAndErrorBuffersAreCounted) {
 
 TEST_F(Hil, VividFatalStreamingErrorIsRecoveredByReopening) {
   auto options = vividOptions({CapturePixelFormat::Grey});
-  options.reopen_backoff_min_ns = 50 * kNsPerMs;
+  options.reopen_backoff.initial = std::chrono::milliseconds(50);
   V4l2CaptureSource source(options);
   Controls controls(source.format().path);
   ASSERT_TRUE(source.next());
   // vb2_queue_error(): every further DQBUF fails (EIO) until the queue is torn down.
   ASSERT_TRUE(controls.set("Inject Fatal Streaming Error", 1));
-  for (int i = 0; i < 5 && source.counters().reopens == 0; ++i) ASSERT_TRUE(source.next());
-  EXPECT_EQ(source.counters().reopens, 1u) << source.lastError();
-  EXPECT_NE(source.lastError().find("VIDIOC_DQBUF"), std::string::npos) << source.lastError();
+  for (int i = 0; i < 5 && source.status().reopens == 0; ++i) ASSERT_TRUE(source.next());
+  EXPECT_EQ(source.status().reopens, 1u) << source.status().last_error;
+  EXPECT_NE(source.status().last_error.find("VIDIOC_DQBUF"), std::string::npos) << source.status().last_error;
   const auto frame = source.next();
   ASSERT_TRUE(frame);
-  EXPECT_EQ(source.state(), CaptureState::Streaming);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
 }
 
 TEST_F(Hil, VividSilenceIsNoSignalAndFramesEndIt) {
@@ -564,16 +564,16 @@ TEST_F(Hil, VividSilenceIsNoSignalAndFramesEndIt) {
   Collector collector(source);
   ASSERT_TRUE(waitFor([&] { return collector.count() >= 2; }, std::chrono::seconds(20)));
   ASSERT_TRUE(controls.set("Percentage of Dropped Buffers", 100));  // the device goes silent
-  EXPECT_TRUE(waitFor([&] { return source.state() == CaptureState::NoSignal; }, std::chrono::seconds(10)))
-      << "state " << toString(source.state());
-  EXPECT_GE(source.counters().no_signal, 1u);
+  EXPECT_TRUE(waitFor([&] { return source.status().state == DeviceState::NoSignal; }, std::chrono::seconds(10)))
+      << "state " << toString(source.status().state);
+  EXPECT_GE(source.status().no_signals, 1u);
   const auto before = collector.count();
   ASSERT_TRUE(controls.set("Percentage of Dropped Buffers", 0));
-  EXPECT_TRUE(waitFor([&] { return collector.count() > before && source.state() == CaptureState::Streaming; },
+  EXPECT_TRUE(waitFor([&] { return collector.count() > before && source.status().state == DeviceState::Running; },
                       std::chrono::seconds(10)))
-      << "state " << toString(source.state());
+      << "state " << toString(source.status().state);
   collector.thread.stop();
-  EXPECT_EQ(source.state(), CaptureState::Stopped);
+  EXPECT_EQ(source.status().state, DeviceState::Stopped);
 }
 
 TEST_F(Hil, StopFromAnotherThreadEndsNextPromptly) {
@@ -596,40 +596,40 @@ TEST_F(Hil, StopFromAnotherThreadEndsNextPromptly) {
   controls.set("Percentage of Dropped Buffers", 0);
   EXPECT_TRUE(ended);
   EXPECT_LT(ms, 1500.0) << "stop() must wake a blocked next(), not leave it to a frame or the watchdog";
-  EXPECT_EQ(source.state(), CaptureState::Stopped);
+  EXPECT_EQ(source.status().state, DeviceState::Stopped);
 }
 
 TEST_F(Hil, VividUnplugIsDeviceLostAndReplugIsReopened) {
   const std::string pdev = vividPlatformDevice();
   ASSERT_FALSE(pdev.empty()) << "no vivid platform device under /sys/bus/platform/drivers/vivid";
   auto options = vividOptions({CapturePixelFormat::Grey});
-  options.reopen_backoff_min_ns = 50 * kNsPerMs;
-  options.reopen_backoff_max_ns = 400 * kNsPerMs;
+  options.reopen_backoff.initial = std::chrono::milliseconds(50);
+  options.reopen_backoff.max = std::chrono::milliseconds(400);
   V4l2CaptureSource source(options);
   Collector collector(source);
   ASSERT_TRUE(waitFor([&] { return collector.count() >= 3; }, std::chrono::seconds(20)));
 
   const auto t_unplug = Clock::now();
   ASSERT_TRUE(writeSysfs("/sys/bus/platform/drivers/vivid/unbind", pdev)) << "unbind " << pdev;
-  EXPECT_TRUE(waitFor([&] { return source.state() == CaptureState::DeviceLost; }, std::chrono::seconds(10)))
-      << "state " << toString(source.state());
+  EXPECT_TRUE(waitFor([&] { return source.status().state == DeviceState::Lost; }, std::chrono::seconds(10)))
+      << "state " << toString(source.status().state);
   std::cout << "vivid unbound: lost after "
             << std::chrono::duration<double, std::milli>(Clock::now() - t_unplug).count() << " ms ("
-            << source.lastError() << ")\n";
+            << source.status().last_error << ")\n";
   std::this_thread::sleep_for(std::chrono::milliseconds(500));  // reopen attempts fail meanwhile
-  EXPECT_EQ(source.state(), CaptureState::DeviceLost);
-  EXPECT_EQ(source.counters().reopens, 0u);
+  EXPECT_EQ(source.status().state, DeviceState::Lost);
+  EXPECT_EQ(source.status().reopens, 0u);
   const auto lost_at = collector.count();
 
   const auto t_replug = Clock::now();
   ASSERT_TRUE(writeSysfs("/sys/bus/platform/drivers/vivid/bind", pdev)) << "bind " << pdev;
   EXPECT_TRUE(waitFor([&] { return collector.count() >= lost_at + 3; }, std::chrono::seconds(30)))
-      << "state " << toString(source.state()) << ", last error: " << source.lastError();
+      << "state " << toString(source.status().state) << ", last error: " << source.status().last_error;
   std::cout << "vivid rebound: frames again after "
             << std::chrono::duration<double, std::milli>(Clock::now() - t_replug).count() << " ms on "
             << source.format().path << "\n";
-  EXPECT_EQ(source.counters().reopens, 1u);
-  EXPECT_EQ(source.state(), CaptureState::Streaming);
+  EXPECT_EQ(source.status().reopens, 1u);
+  EXPECT_EQ(source.status().state, DeviceState::Running);
   collector.thread.stop();
   const auto frames = collector.take();
   for (std::size_t i = 1; i < frames.size(); ++i)
