@@ -7,7 +7,6 @@
 // selector is back and re-reads its descriptor. The mirror pose lives in MirrorController,
 // so it simply holds meanwhile.
 #include <atomic>
-#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <memory>
