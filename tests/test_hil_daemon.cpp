@@ -4,17 +4,23 @@
 // writing its composited frames into v4l2loopback while `carmd run` captures them.
 // Outside the guest every test skips saying why.
 #include <gtest/gtest.h>
+#include <fcntl.h>
+#include <linux/videodev2.h>
 #include <net/if.h>
+#include <netinet/in.h>
+#include <poll.h>
 #include <signal.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -47,13 +53,55 @@ void bringLoopbackUp() {
   close(fd);
 }
 
+// Whether a datagram arrives on 127.0.0.1:`port` within `limit` (a sender is up).
+// The socket is closed again before the daemon binds the port.
+bool datagramArrives(std::uint16_t port, std::chrono::seconds limit) {
+  const int fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) return false;
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(port);
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  bool got = false;
+  if (bind(fd, reinterpret_cast<const sockaddr*>(&a), sizeof a) == 0) {
+    pollfd p{fd, POLLIN, 0};
+    got = poll(&p, 1, static_cast<int>(std::chrono::milliseconds(limit).count())) == 1;
+  }
+  close(fd);
+  return got;
+}
+
+// Whether a V4L2 node whose card is `card` offers a capture format within `limit`
+// (v4l2loopback offers one once its writer has set its format).
+bool captureFormatOffered(const std::string& card, std::chrono::seconds limit) {
+  const auto end = std::chrono::steady_clock::now() + limit;
+  while (std::chrono::steady_clock::now() < end) {
+    for (const auto& entry : fs::directory_iterator("/dev")) {
+      if (entry.path().filename().string().rfind("video", 0) != 0) continue;
+      const int fd = open(entry.path().c_str(), O_RDWR | O_NONBLOCK | O_CLOEXEC);
+      if (fd < 0) continue;
+      v4l2_capability cap{};
+      v4l2_fmtdesc desc{};
+      desc.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
+      const bool offered = ioctl(fd, VIDIOC_QUERYCAP, &cap) == 0 && reinterpret_cast<const char*>(cap.card) == card &&
+                           ioctl(fd, VIDIOC_ENUM_FMT, &desc) == 0;
+      close(fd);
+      if (offered) return true;
+    }
+    usleep(100'000);
+  }
+  return false;
+}
+
 // A carmd process in the background, stopped (SIGTERM) and reaped on scope exit.
+// Its output goes to its own log, for failure messages.
 class Background {
  public:
-  explicit Background(const std::string& args) {
+  explicit Background(const std::string& args, const std::string& name)
+      : log_path_("/tmp/carmd-bg-" + name + ".log") {
     pid_ = fork();
     if (pid_ == 0) {
-      const std::string cmd = std::string(CARMD_BIN) + " " + args + " >/tmp/carmd-bg.log 2>&1";
+      const std::string cmd = std::string(CARMD_BIN) + " " + args + " >" + log_path_ + " 2>&1";
       execl("/bin/sh", "sh", "-c", ("exec " + cmd).c_str(), static_cast<char*>(nullptr));
       _exit(127);
     }
@@ -68,7 +116,14 @@ class Background {
   Background(const Background&) = delete;
   Background& operator=(const Background&) = delete;
 
+  std::string log() const {
+    std::ostringstream text;
+    text << std::ifstream(log_path_).rdbuf();
+    return log_path_ + ": " + text.str();
+  }
+
  private:
+  std::string log_path_;
   pid_t pid_ = -1;
 };
 
@@ -80,7 +135,8 @@ TEST(HilDaemon, RunCapturesVividWithAngulationOverUdp) {
   CARMD_REQUIRE_GUEST();
   bringLoopbackUp();
   const fs::path dir = freshDir("hil-run");
-  Background carm("sim angulation --udp 127.0.0.1:5011 --rate 50 --seconds 60");
+  Background carm("sim angulation --udp 127.0.0.1:5011 --rate 50 --seconds 60", "angulation");
+  ASSERT_TRUE(datagramArrives(5011, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();
   const auto r = runCarmd("run --model " + kData + "/xa-phantom/centerlines.vtk --frames 15 --record " + dir.string() +
                           " --set 'input.v4l2.device=\"vivid\"' --set 'input.v4l2.formats=[\"GREY\",\"YUYV\"]'"
                           " --set input.v4l2.fps=30.0 --set detector.width=640 --set detector.height=360"
@@ -92,7 +148,7 @@ TEST(HilDaemon, RunCapturesVividWithAngulationOverUdp) {
   const auto s = readJson(dir / "summary.json");
   EXPECT_EQ(s["source"], "devices");
   EXPECT_GE(s["devices"]["capture"]["frames"].get<int>(), 15) << s["devices"];
-  EXPECT_EQ(s["devices"]["angulation"]["health"], "receiving") << s["devices"];
+  EXPECT_EQ(s["devices"]["angulation"]["health"], "receiving") << s["devices"] << "\n" << carm.log();
   // The angulation arrives: frames after the first few are live (fresh geometry).
   EXPECT_GT(s["overlay_states"]["live"].get<int>(), 5) << s["overlay_states"];
   for (size_t i = 1; i < recs.size(); ++i)
@@ -113,15 +169,18 @@ TEST(HilDaemon, ReplayIntoV4l2LoopbackIsCapturedByRun) {
 
   // The replay loops the 14-frame run at its recorded 15 fps into the loopback.
   Background replay("replay " + d + "IM1.dcm --model " + d + "centerlines.vtk --pose " + (dir / "pose.json").string() +
-                    " --frames 600 --set 'output.v4l2.device=\"carmd-loopback\"' --set 'output.v4l2.format=\"GREY\"'");
-  Background carm("sim angulation --udp 127.0.0.1:5012 --rate 50 --seconds 60");
-  sleep(3);  // the loopback has a format once the writer wrote its first frame
+                    " --frames 600 --set 'output.v4l2.device=\"carmd-loopback\"' --set 'output.v4l2.format=\"GREY\"'",
+                    "replay");
+  Background carm("sim angulation --udp 127.0.0.1:5012 --rate 50 --seconds 60", "angulation");
+  // The loopback has a format once the writer wrote its first frame.
+  ASSERT_TRUE(captureFormatOffered("carmd-loopback", std::chrono::seconds(120))) << replay.log();
+  ASSERT_TRUE(datagramArrives(5012, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();
   const auto r = runCarmd("run --model " + d + "centerlines.vtk --frames 20 --record " + (dir / "rec").string() +
                           " --set 'input.v4l2.device=\"carmd-loopback\"' --set 'input.v4l2.formats=[\"GREY\"]'"
                           " --set 'input.angulation=\"udp\"' --set 'input.udp.bind=\"127.0.0.1\"'"
                           " --set input.udp.port=5012 --set 'input.mirror=\"none\"' --set 'overlay.renderer=\"cpu\"'"
                           " --set registration.tracking=false");
-  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ASSERT_EQ(r.exit_code, 0) << r.output << "\n" << replay.log();
   const auto recs = readJsonl(dir / "rec" / "frames.jsonl");
   ASSERT_EQ(recs.size(), 20u);
   const auto s = readJson(dir / "rec" / "summary.json");
