@@ -18,8 +18,9 @@ nlohmann::json devicesJson(const std::vector<DeviceReport>& devices) {
   nlohmann::json out = nlohmann::json::object();
   for (const DeviceReport& d : devices) {
     const DeviceStatus s = d.status();
-    nlohmann::json j = {{"device", s.device},   {"state", toString(s.state)}, {"reason", s.reason},
-                        {"transitions", s.transitions}, {"losses", s.losses}, {"reopens", s.reopens},
+    nlohmann::json j = {{"device", s.device},         {"state", toString(s.state)},   {"reason", s.reason},
+                        {"last_error", s.last_error}, {"transitions", s.transitions}, {"opens", s.opens},
+                        {"reopens", s.reopens},       {"losses", s.losses},           {"no_signals", s.no_signals},
                         {"errors", s.errors}};
     if (d.counters) j.update(d.counters());
     out[d.role] = std::move(j);

@@ -36,16 +36,6 @@ Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) 
   return T;
 }
 
-// TODO(merge): the drivers' own status() once branch devstate lands.
-DeviceStatus statusOf(const drivers::V4l2CaptureSource& capture) {
-  DeviceStatus s;
-  s.device = capture.format().path;
-  s.state = capture.state() == drivers::CaptureState::Streaming ? DeviceState::Running : DeviceState::Lost;
-  s.reason = capture.lastError();
-  s.reopens = capture.counters().reopens;
-  return s;
-}
-
 }  // namespace
 
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
@@ -95,11 +85,11 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   auto frame_source = std::make_unique<drivers::V4l2CaptureSource>(capture);
   spdlog::info("frames: {}", frame_source->name());
   const drivers::V4l2CaptureSource* grabber = frame_source.get();
-  build.device({"capture", [grabber] { return statusOf(*grabber); }, [grabber] {
+  build.device({"capture", [grabber] { return grabber->status(); }, [grabber] {
                   const drivers::CaptureCounters cc = grabber->counters();
-                  return nlohmann::json{{"frames", cc.frames},         {"drops", cc.drops},
-                                        {"corrupt", cc.corrupt},       {"wrong_size", cc.wrong_size},
-                                        {"no_signal", cc.no_signal},   {"dequeue_stamped", cc.dequeue_stamped}};
+                  return nlohmann::json{{"frames", cc.frames},           {"drops", cc.drops},
+                                        {"corrupt", cc.corrupt},         {"wrong_size", cc.wrong_size},
+                                        {"dequeue_stamped", cc.dequeue_stamped}};
                 }});
   build.frames(std::move(frame_source));
 
@@ -114,16 +104,10 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
     carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
   }
   const drivers::AngulationLinkSource* carm = carm_source.get();
-  build.device({"angulation",
-                [carm] {
-                  const drivers::LinkStatus ls = carm->status();
-                  DeviceStatus s;
-                  s.device = carm->name();
-                  s.state = ls.health == drivers::LinkHealth::Lost ? DeviceState::Lost : DeviceState::Running;
-                  s.reason = ls.last_problem;
-                  return s;
-                },
-                [carm] { return nlohmann::json{{"health", toString(carm->status().health)}}; }});
+  build.device({"angulation", [carm] { return carm->status(); }, [carm] {
+                  const drivers::LinkStatus ls = carm->linkStatus();
+                  return nlohmann::json{{"health", toString(ls.health)}, {"last_rejection", ls.last_rejection}};
+                }});
   build.angulation(std::move(carm_source));
 
   if (config.input.mirror == MirrorInputKind::Hid) {
@@ -131,14 +115,11 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
     hc.selector = drivers::HidSelector::parse(config.input.hid_device);
     auto hid = std::make_unique<drivers::HidMirrorSource>(hc);
     const drivers::HidMirrorSource* h = hid.get();
-    build.device({"mirror", [h] {
-                    DeviceStatus s;
-                    s.device = "hid";
-                    s.state = h->state() == drivers::HidSourceState::Open ? DeviceState::Running : DeviceState::Lost;
-                    s.reason = h->lastProblem();
-                    return s;
-                  },
-                  {}});
+    build.device({"mirror", [h] { return h->status(); }, [h] {
+                    const drivers::HidSourceCounters hc = h->counters();
+                    return nlohmann::json{{"reports", hc.reports}, {"events", hc.events},
+                                          {"last_report_problem", hc.last_report_problem}};
+                  }});
     build.inputs(std::move(hid));
   } else if (config.input.mirror == MirrorInputKind::Script) {
     build.scriptedInputs();
