@@ -201,11 +201,6 @@ struct V4l2OutputSink::Device {
 };
 
 namespace {
-BackoffOptions reopenBackoff(const V4l2OutputOptions& o) {
-  using std::chrono::duration_cast, std::chrono::milliseconds, std::chrono::nanoseconds;
-  return {duration_cast<milliseconds>(nanoseconds(o.reopen_backoff_min_ns)),
-          duration_cast<milliseconds>(nanoseconds(o.reopen_backoff_max_ns))};
-}
 WorkerOptions writerOptions() {
   WorkerOptions o;
   o.idle_tick = std::chrono::milliseconds(50);  // a lost device is retried even when no frame comes
@@ -214,7 +209,7 @@ WorkerOptions writerOptions() {
 }  // namespace
 
 V4l2OutputSink::V4l2OutputSink(V4l2OutputOptions options)
-    : options_(std::move(options)), device_(Device::open(options_)), backoff_(reopenBackoff(options_)),
+    : options_(std::move(options)), device_(Device::open(options_)), backoff_(options_.reopen_backoff),
       status_(device_->format.path), format_(device_->format), writer_(writerOptions()) {
   status_.set(DeviceState::Running);
   writer_.start({.handle = [this](std::vector<std::uint8_t>& frame, std::uint64_t) -> std::optional<std::monostate> {

@@ -46,8 +46,7 @@ struct V4l2OutputOptions {
   int height = 1024;
   OutputPixelFormat format = OutputPixelFormat::Yuyv;
   double fps = 15.0;  // announced with VIDIOC_S_PARM where the node takes it
-  TimeNs reopen_backoff_min_ns = 100 * kNsPerMs;
-  TimeNs reopen_backoff_max_ns = 2 * kNsPerS;
+  BackoffOptions reopen_backoff;  // between reopen attempts after a loss
 
   // The configured output ([output.v4l2]); size and rate are the input's.
   template <class V>
