@@ -116,9 +116,9 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
     auto hid = std::make_unique<drivers::HidMirrorSource>(hc);
     const drivers::HidMirrorSource* h = hid.get();
     build.device({"mirror", [h] { return h->status(); }, [h] {
-                    const drivers::HidSourceCounters hc = h->counters();
-                    return nlohmann::json{{"reports", hc.reports}, {"events", hc.events},
-                                          {"last_report_problem", hc.last_report_problem}};
+                    const drivers::HidSourceCounters n = h->counters();
+                    return nlohmann::json{{"reports", n.reports}, {"events", n.events},
+                                          {"last_report_problem", n.last_report_problem}};
                   }});
     build.inputs(std::move(hid));
   } else if (config.input.mirror == MirrorInputKind::Script) {
