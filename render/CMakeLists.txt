@@ -14,6 +14,7 @@ add_library(carmd_render
   raycast_scene.cpp
   cpu_raycaster.cpp
   egl_context.cpp
+  gl_shader.cpp
   gl_raycaster.cpp
   layer_renderer.cpp
 )

@@ -2,9 +2,8 @@
 // thread (newest frame wins), the EGL window/context and the GL frame pass.
 #include "render/display_sink.hpp"
 
-#define EGL_EGLEXT_PROTOTYPES
 #include "render/display_internal.hpp"
-#include "render/egl_context.hpp"
+#include "render/gl_shader.hpp"
 #define GL_GLEXT_PROTOTYPES
 #include <GL/glcorearb.h>
 
@@ -136,38 +135,10 @@ out vec4 color;
 void main() { color = vec4(texture(frame, uv).rgb, 1.0); }
 )";
 
-unsigned compile(GLenum type, const char* src) {
-  GLuint s = glCreateShader(type);
-  glShaderSource(s, 1, &src, nullptr);
-  glCompileShader(s);
-  GLint ok = 0;
-  glGetShaderiv(s, GL_COMPILE_STATUS, &ok);
-  if (!ok) {
-    char log[2048] = {};
-    glGetShaderInfoLog(s, sizeof log, nullptr, log);
-    glDeleteShader(s);
-    throw DisplayError(std::string("display shader does not compile: ") + log);
-  }
-  return s;
-}
-
 }  // namespace
 
 void FrameDrawer::init() {
-  GLuint vs = compile(GL_VERTEX_SHADER, kVert), fs = compile(GL_FRAGMENT_SHADER, kFrag);
-  program_ = glCreateProgram();
-  glAttachShader(program_, vs);
-  glAttachShader(program_, fs);
-  glLinkProgram(program_);
-  glDeleteShader(vs);
-  glDeleteShader(fs);
-  GLint ok = 0;
-  glGetProgramiv(program_, GL_LINK_STATUS, &ok);
-  if (!ok) {
-    char log[2048] = {};
-    glGetProgramInfoLog(program_, sizeof log, nullptr, log);
-    throw DisplayError(std::string("display program does not link: ") + log);
-  }
+  program_ = linkGlProgram<DisplayError>(kVert, kFrag, "display");
   glGenVertexArrays(1, &vao_);  // core profile draws need one, even without attributes
   glGenTextures(1, &texture_);
   glBindTexture(GL_TEXTURE_2D, texture_);

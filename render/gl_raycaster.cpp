@@ -11,6 +11,7 @@
 
 #include "render/compositing.hpp"
 #include "render/cpu_raycaster.hpp"
+#include "render/gl_shader.hpp"
 #include "render/shaders.hpp"
 
 namespace carmd {
@@ -23,51 +24,6 @@ constexpr int kMaxTextureSide = 2048;
 constexpr GLuint kStencilMirror = 1;      // the mirror's face
 constexpr GLuint kStencilHits = 2;        // a straight ray can meet an occupied brick
 constexpr GLuint kStencilMirrorHits = 4;  // a reflected ray can
-
-unsigned compileShader(GLenum type, const char* source, const char* name) {
-  const GLuint shader = glCreateShader(type);
-  glShaderSource(shader, 1, &source, nullptr);
-  glCompileShader(shader);
-  GLint ok = 0;
-  glGetShaderiv(shader, GL_COMPILE_STATUS, &ok);
-  if (!ok) {
-    char log[4096];
-    glGetShaderInfoLog(shader, sizeof log, nullptr, log);
-    glDeleteShader(shader);
-    throw RenderError(std::string("shader ") + name + " does not compile: " + log);
-  }
-  return shader;
-}
-
-}  // namespace
-
-unsigned linkGlProgram(const char* vs, const char* fs, const char* name) {
-  const unsigned v = compileShader(GL_VERTEX_SHADER, vs, name);
-  unsigned f = 0;
-  try {
-    f = compileShader(GL_FRAGMENT_SHADER, fs, name);
-  } catch (...) {
-    glDeleteShader(v);
-    throw;
-  }
-  const GLuint program = glCreateProgram();
-  glAttachShader(program, v);
-  glAttachShader(program, f);
-  glLinkProgram(program);
-  glDeleteShader(v);
-  glDeleteShader(f);
-  GLint ok = 0;
-  glGetProgramiv(program, GL_LINK_STATUS, &ok);
-  if (!ok) {
-    char log[4096];
-    glGetProgramInfoLog(program, sizeof log, nullptr, log);
-    glDeleteProgram(program);
-    throw RenderError(std::string("program ") + name + " does not link: " + log);
-  }
-  return program;
-}
-
-namespace {
 
 GLint loc(unsigned program, const char* name) { return glGetUniformLocation(program, name); }
 void set3(unsigned p, const char* n, const Eigen::Vector3d& v) {

@@ -12,10 +12,6 @@
 
 namespace carmd {
 
-// Compiles and links a GL program (the context must be current); RenderError
-// carries the driver's compile or link log.
-unsigned linkGlProgram(const char* vertex_source, const char* fragment_source, const char* name);
-
 class GlRaycaster {
  public:
   explicit GlRaycaster(EglContext& context);  // compiles the shaders (RenderError with the log)

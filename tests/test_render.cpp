@@ -10,6 +10,7 @@
 #include "render/cpu_raycaster.hpp"
 #include "render/depth_encoding.hpp"
 #include "render/gl_raycaster.hpp"
+#include "render/gl_shader.hpp"
 #include "render/layer_renderer.hpp"
 #include "sim/phantom.hpp"
 
@@ -293,8 +294,29 @@ TEST(GlRaycaster, ShaderCompileErrorsReportTheDriverLog) {
     FAIL() << "a broken shader compiled";
   } catch (const RenderError& e) {
     const std::string what = e.what();
-    EXPECT_NE(what.find("broken"), std::string::npos) << what;
+    EXPECT_NE(what.find("broken fragment shader does not compile"), std::string::npos) << what;
     EXPECT_NE(what.find("undefined_thing"), std::string::npos) << what;
+  }
+}
+
+// The display sinks pass their own RenderError subclass (DisplayError); a link that
+// fails (a fragment input no vertex output feeds) reports the link log under that type.
+struct CallersError : RenderError {
+  using RenderError::RenderError;
+};
+
+TEST(GlRaycaster, ProgramLinkErrorsReportTheLogAsTheCallersError) {
+  context().makeCurrent();
+  try {
+    linkGlProgram<CallersError>("#version 450 core\nvoid main() { gl_Position = vec4(0); }\n",
+                                "#version 450 core\nin vec3 never_written;\nout vec4 c;\n"
+                                "void main() { c = vec4(never_written, 1); }\n",
+                                "unlinked");
+    FAIL() << "a program with an unfed fragment input linked";
+  } catch (const CallersError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("unlinked program does not link"), std::string::npos) << what;
+    EXPECT_NE(what.find("never_written"), std::string::npos) << what;
   }
 }
 
