@@ -1,21 +1,27 @@
 #pragma once
 // Shared by the display sinks (display_sink.cpp, display_x11.cpp, display_kms.cpp),
 // never included elsewhere: the present thread and its mailbox, the EGL window
-// surface + context, and the GL pass that draws a BGR frame letterboxed.
+// surface + context, and the GL pass that draws a BGR frame letterboxed. The sinks
+// live in display_detail too, so these names need no qualification there.
 #include <EGL/egl.h>
-#include <EGL/eglext.h>
+#include <EGL/eglext.h>  // the EXT entry points' types (looked up with eglGetProcAddress)
 
 #include <chrono>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
 #include <string>
 
 #include "core/worker.hpp"
 #include "render/display_sink.hpp"
+#include "render/egl_context.hpp"  // eglErrorText
 
 namespace carmd::display_detail {
 
+// The sinks behind openDisplay(): display_x11.cpp ("window") and display_kms.cpp ("kms").
+std::unique_ptr<DisplaySink> openX11Display(const DisplayOptions& options);
+std::unique_ptr<DisplaySink> openKmsDisplay(const DisplayOptions& options);
 
 // An initialized EGLDisplay with one OpenGL 3.3 core context and one window surface;
 // every handle is released in the destructor (surface, context, then eglTerminate).

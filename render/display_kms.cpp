@@ -3,9 +3,7 @@
 // each frame is scanned out with drmModePageFlip (waiting for its event), falling
 // back to drmModeSetCrtc where the driver refuses flips. The CRTC's previous
 // configuration (e.g. the text console) is restored on close.
-#define EGL_EGLEXT_PROTOTYPES
 #include "render/display_internal.hpp"
-#include "render/egl_context.hpp"
 
 #include <fcntl.h>
 #include <gbm.h>
@@ -18,12 +16,8 @@
 #include <cstring>
 #include <memory>
 
-namespace carmd {
+namespace carmd::display_detail {
 namespace {
-
-using display_detail::EglWindow;
-using display_detail::FrameDrawer;
-using display_detail::ThreadedSink;
 
 std::string errnoText(int e) { return std::strerror(e); }
 
@@ -284,4 +278,4 @@ std::unique_ptr<DisplaySink> openKmsDisplay(const DisplayOptions& options) {
   return std::make_unique<KmsSink>(options);
 }
 
-}  // namespace carmd
+}  // namespace carmd::display_detail

@@ -15,13 +15,9 @@
 
 namespace carmd {
 
-// Defined in display_x11.cpp / display_kms.cpp.
-std::unique_ptr<DisplaySink> openX11Display(const DisplayOptions& options);
-std::unique_ptr<DisplaySink> openKmsDisplay(const DisplayOptions& options);
-
 std::unique_ptr<DisplaySink> openDisplay(const DisplayOptions& options) {
-  if (options.kind == "window") return openX11Display(options);
-  if (options.kind == "kms") return openKmsDisplay(options);
+  if (options.kind == "window") return display_detail::openX11Display(options);
+  if (options.kind == "kms") return display_detail::openKmsDisplay(options);
   throw DisplayError("display kind \"" + options.kind + "\" unknown (\"window\" or \"kms\")");
 }
 

@@ -10,9 +10,7 @@
 // socket's hang-up is checked with poll(2), which reads nothing and so cannot
 // race Xlib or xcb; whichever of them notices the death first, the next check
 // sees the hang-up too.
-#define EGL_EGLEXT_PROTOTYPES
 #include "render/display_internal.hpp"
-#include "render/egl_context.hpp"
 
 #include <X11/Xatom.h>
 #include <X11/Xlib.h>
@@ -26,12 +24,8 @@
 #include <memory>
 #include <mutex>
 
-namespace carmd {
+namespace carmd::display_detail {
 namespace {
-
-using display_detail::EglWindow;
-using display_detail::FrameDrawer;
-using display_detail::ThreadedSink;
 
 // Protocol errors (a window destroyed under us, BadDrawable on a swap) are asynchronous
 // and process-wide in Xlib: count them; the calls that matter report failure themselves.
@@ -240,4 +234,4 @@ std::unique_ptr<DisplaySink> openX11Display(const DisplayOptions& options) {
   return std::make_unique<X11Sink>(options);
 }
 
-}  // namespace carmd
+}  // namespace carmd::display_detail
