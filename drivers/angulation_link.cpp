@@ -16,8 +16,10 @@
 #include <cstring>
 #include <deque>
 #include <mutex>
+#include <span>
 #include <stdexcept>
 #include <system_error>
+#include <vector>
 
 #include "drivers/raw_serial.hpp"
 
@@ -215,133 +217,167 @@ LinkHealth classifyLinkHealth(bool device_open, std::optional<TimeNs> last_usabl
   return LinkHealth::Stale;
 }
 
-// ---- SerialAngulationSource ------------------------------------------------------
+// ---- The reader loop both transports share ----------------------------------------
 
-struct SerialAngulationSource::Impl {
-  explicit Impl(SerialAngulationConfig c)
-      : config(std::move(c)),
-        speed(termiosSpeed(config.baud)),
-        receiver(config.link),
-        backoff(config.reopen_backoff) {
-    receiver.device().setDevice(config.device_path);
-  }
-  ~Impl() { closeDevice(); }
+// The poll loop, reopening with backoff, losses and stop(), over a transport (a
+// serial device or a UDP socket) that says how it opens, reads and fails.
+struct AngulationLinkSource::Impl {
+  Impl(const AngulationLinkOptions& options, BackoffOptions reopen_backoff)
+      : poll_interval_ns(options.poll_interval_ns), receiver(options), backoff(reopen_backoff) {}
+  virtual ~Impl() { closeFd(); }
+  Impl(const Impl&) = delete;
+  Impl& operator=(const Impl&) = delete;
+
+  virtual std::string name() const = 0;   // Source::name()
+  virtual std::string where() const = 0;  // in error texts: the device path, or address:port
+  virtual std::string openFd() = 0;       // sets fd; an error text, empty on success
+  virtual ssize_t readFd(std::span<std::uint8_t> buffer) = 0;
+  // Why these poll events mean the device is gone; empty if they do not.
+  virtual std::string pollFailure(short revents) const = 0;
+  virtual bool datagrams() const = 0;     // each read is one whole datagram
+  virtual const char* readCall() const = 0;  // "read" or "recv", for error texts
 
   bool tryOpen() {
-    const int new_fd = ::open(config.device_path.c_str(), O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);
-    if (new_fd < 0) return openFailed(errnoText("open " + config.device_path, errno));
-    if (isatty(new_fd)) {  // a FIFO or socket file is read as is
-      if (std::string err = configureRawSerial(new_fd, speed); !err.empty()) {
-        ::close(new_fd);
-        return openFailed(config.device_path + ": " + err);
-      }
-      ioctl(new_fd, TIOCEXCL);  // no second reader; best effort (not on every tty)
-      // Bytes queued before we listened cannot be timed: drop them.
-      tcflush(new_fd, TCIFLUSH);
+    if (std::string err = openFd(); !err.empty()) {
+      receiver.onOpenFailed(std::move(err));
+      next_open_at = backoff.dueFrom(monotonicNowNs());
+      return false;
     }
-    fd = new_fd;
     receiver.onOpened(monotonicNowNs());
     return true;
   }
 
-  bool openFailed(std::string why) {
-    receiver.onOpenFailed(std::move(why));
-    next_open_at = backoff.dueFrom(monotonicNowNs());
-    return false;
-  }
-
   void lose(std::string why) {
-    closeDevice();
+    closeFd();
     receiver.onLost(std::move(why));
     next_open_at = backoff.dueFrom(monotonicNowNs());
   }
 
-  void closeDevice() {
+  void closeFd() {
     if (fd >= 0) ::close(fd);
     fd = -1;
   }
 
-  // One read per wake-up, so that samples it completes go out before more is read.
+  // One read (one datagram) per wake-up, so that samples it completes go out before
+  // more is read.
   void readAvailable() {
-    std::uint8_t buffer[kReadChunkBytes];
     for (;;) {
-      const ssize_t n = ::read(fd, buffer, sizeof buffer);
-      if (n > 0) {
-        receiver.onBytes({buffer, static_cast<std::size_t>(n)}, monotonicNowNs(), false);
+      const ssize_t n = readFd(buffer);
+      if (n > 0 || (n == 0 && datagrams())) {
+        receiver.onBytes({buffer.data(), static_cast<std::size_t>(n)}, monotonicNowNs(), datagrams());
         if (receiver.framesSinceOpen()) backoff.reset();
         return;
       }
-      if (n == 0) return lose(config.device_path + ": end of file (hang-up)");
+      if (n == 0) return lose(where() + ": end of file (hang-up)");
       if (errno == EINTR) continue;
       if (errno == EAGAIN || errno == EWOULDBLOCK) return;
       // EIO (pty master closed, adapter unplugged mid-read), ENODEV, ENXIO, ...
-      return lose(errnoText("read " + config.device_path, errno));
+      return lose(errnoText(std::string(readCall()) + " " + where(), errno));
     }
   }
 
-  SerialAngulationConfig config;
-  speed_t speed;
+  std::optional<Timed<Angulation>> next() {
+    while (!stopped) {
+      if (auto sample = receiver.pop()) return sample;
+      if (fd < 0) {
+        const TimeNs now = monotonicNowNs();
+        if (now >= next_open_at && tryOpen()) continue;
+        waker.waitFor(std::min(next_open_at - now, poll_interval_ns));
+        continue;
+      }
+      pollfd fds[2] = {{fd, POLLIN, 0}, {waker.fd(), POLLIN, 0}};
+      if (::poll(fds, 2, pollTimeoutMs(poll_interval_ns)) < 0) {
+        if (errno != EINTR) lose(errnoText("poll " + where(), errno));
+        continue;
+      }
+      if (fds[1].revents != 0) break;
+      if (fds[0].revents & POLLIN) readAvailable();
+      if (fd >= 0)
+        if (std::string why = pollFailure(fds[0].revents); !why.empty()) lose(std::move(why));
+      receiver.checkSignal(monotonicNowNs());
+    }
+    return std::nullopt;
+  }
+
+  void stop() {
+    stopped = true;
+    receiver.device().set(DeviceState::Stopped);
+    waker.signal();
+  }
+
+  const TimeNs poll_interval_ns;
   LinkReceiver receiver;
   Backoff backoff;
   Waker waker;
   std::atomic<bool> stopped{false};
   int fd = -1;  // touched only by the next() thread (and construction/destruction)
   TimeNs next_open_at = 0;
+  std::vector<std::uint8_t> buffer;  // sized by the transport
 };
 
-SerialAngulationSource::SerialAngulationSource(SerialAngulationConfig config)
-    : impl_(std::make_unique<Impl>(std::move(config))) {
-  impl_->tryOpen();
-}
+AngulationLinkSource::AngulationLinkSource(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+AngulationLinkSource::~AngulationLinkSource() = default;
 
-SerialAngulationSource::~SerialAngulationSource() = default;
+std::string AngulationLinkSource::name() const { return impl_->name(); }
+std::optional<Timed<Angulation>> AngulationLinkSource::next() { return impl_->next(); }
+void AngulationLinkSource::stop() { impl_->stop(); }
+DeviceStatus AngulationLinkSource::status() const { return impl_->receiver.device().snapshot(); }
+LinkHealth AngulationLinkSource::health() const { return impl_->receiver.health(); }
+LinkStatus AngulationLinkSource::linkStatus() const { return impl_->receiver.status(); }
 
-std::string SerialAngulationSource::name() const { return "carm-serial:" + impl_->config.device_path; }
+// ---- SerialAngulationSource ------------------------------------------------------
 
-void SerialAngulationSource::stop() {
-  impl_->stopped = true;
-  impl_->receiver.device().set(DeviceState::Stopped);
-  impl_->waker.signal();
-}
+namespace {
 
-std::optional<Timed<Angulation>> SerialAngulationSource::next() {
-  Impl& s = *impl_;
-  while (!s.stopped) {
-    if (auto sample = s.receiver.pop()) return sample;
-    if (s.fd < 0) {
-      const TimeNs now = monotonicNowNs();
-      if (now >= s.next_open_at && s.tryOpen()) continue;
-      s.waker.waitFor(std::min(s.next_open_at - now, s.config.link.poll_interval_ns));
-      continue;
-    }
-    pollfd fds[2] = {{s.fd, POLLIN, 0}, {s.waker.fd(), POLLIN, 0}};
-    if (::poll(fds, 2, pollTimeoutMs(s.config.link.poll_interval_ns)) < 0) {
-      if (errno != EINTR) s.lose(errnoText("poll " + s.config.device_path, errno));
-      continue;
-    }
-    if (fds[1].revents != 0) break;
-    if (fds[0].revents & POLLIN) s.readAvailable();
-    if (s.fd >= 0 && (fds[0].revents & (POLLHUP | POLLERR | POLLNVAL)))
-      s.lose(s.config.device_path + ((fds[0].revents & POLLHUP) ? ": hang-up" : ": device error"));
-    s.receiver.checkSignal(monotonicNowNs());
+struct SerialLink final : AngulationLinkSource::Impl {
+  explicit SerialLink(SerialAngulationConfig c)
+      : Impl(c.link, c.reopen_backoff), config(std::move(c)), speed(termiosSpeed(config.baud)) {
+    buffer.resize(kReadChunkBytes);
+    receiver.device().setDevice(config.device_path);
   }
-  return std::nullopt;
-}
 
-DeviceStatus SerialAngulationSource::status() const { return impl_->receiver.device().snapshot(); }
-LinkHealth SerialAngulationSource::health() const { return impl_->receiver.health(); }
-LinkStatus SerialAngulationSource::linkStatus() const { return impl_->receiver.status(); }
+  std::string name() const override { return "carm-serial:" + config.device_path; }
+  std::string where() const override { return config.device_path; }
+  bool datagrams() const override { return false; }
+  const char* readCall() const override { return "read"; }
+  ssize_t readFd(std::span<std::uint8_t> b) override { return ::read(fd, b.data(), b.size()); }
 
-// ---- UdpAngulationSource ---------------------------------------------------------
+  std::string openFd() override {
+    const int new_fd = ::open(config.device_path.c_str(), O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);
+    if (new_fd < 0) return errnoText("open " + config.device_path, errno);
+    if (isatty(new_fd)) {  // a FIFO or socket file is read as is
+      if (std::string err = configureRawSerial(new_fd, speed); !err.empty()) {
+        ::close(new_fd);
+        return config.device_path + ": " + err;
+      }
+      ioctl(new_fd, TIOCEXCL);  // no second reader; best effort (not on every tty)
+      // Bytes queued before we listened cannot be timed: drop them.
+      tcflush(new_fd, TCIFLUSH);
+    }
+    fd = new_fd;
+    return {};
+  }
 
-struct UdpAngulationSource::Impl {
-  explicit Impl(UdpAngulationConfig c)
-      : config(std::move(c)),
-        receiver(config.link),
-        // A socket that fails is re-bound soon: from one poll interval, doubling to 2 s.
-        backoff({std::chrono::duration_cast<std::chrono::milliseconds>(
-                     std::chrono::nanoseconds(config.link.poll_interval_ns)),
-                 std::chrono::milliseconds(2000)}) {
+  std::string pollFailure(short revents) const override {
+    if (!(revents & (POLLHUP | POLLERR | POLLNVAL))) return {};
+    return config.device_path + ((revents & POLLHUP) ? ": hang-up" : ": device error");
+  }
+
+  SerialAngulationConfig config;
+  speed_t speed;
+};
+
+// An IPv4 UDP payload is at most 65507 bytes, so a datagram is never truncated.
+constexpr std::size_t kDatagramBytes = 65536;
+
+struct UdpLink final : AngulationLinkSource::Impl {
+  explicit UdpLink(UdpAngulationConfig c)
+      : Impl(c.link,
+             // A socket that fails is re-bound soon: from one poll interval, doubling to 2 s.
+             {std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::nanoseconds(c.link.poll_interval_ns)),
+              std::chrono::milliseconds(2000)}),
+        config(std::move(c)) {
+    buffer.resize(kDatagramBytes);
     if (inet_pton(AF_INET, config.bind_address.c_str(), &address.sin_addr) != 1)
       throw std::invalid_argument("angulation UDP bind address '" + config.bind_address +
                                   "' is not an IPv4 dotted quad");
@@ -355,12 +391,16 @@ struct UdpAngulationSource::Impl {
     socklen_t length = sizeof bound;
     if (getsockname(fd, reinterpret_cast<sockaddr*>(&bound), &length) != 0) throwErrno("getsockname");
     address.sin_port = bound.sin_port;
-    receiver.device().setDevice("udp " + endpoint());
+    receiver.device().setDevice("udp " + where());
     receiver.onOpened(monotonicNowNs());
   }
-  ~Impl() { closeSocket(); }
 
-  std::string endpoint() const { return config.bind_address + ":" + std::to_string(ntohs(address.sin_port)); }
+  std::string name() const override { return "carm-udp:" + where(); }
+  std::string where() const override { return config.bind_address + ":" + std::to_string(ntohs(address.sin_port)); }
+  bool datagrams() const override { return true; }
+  const char* readCall() const override { return "recv"; }
+  ssize_t readFd(std::span<std::uint8_t> b) override { return ::recv(fd, b.data(), b.size(), 0); }
+  std::string openFd() override { return openSocket(); }
 
   // Returns an error text (and its errno in *error_code), empty on success.
   std::string openSocket(int* error_code = nullptr) {
@@ -373,99 +413,32 @@ struct UdpAngulationSource::Impl {
       const int err = errno;
       ::close(new_fd);
       if (error_code) *error_code = err;
-      return errnoText("bind " + endpoint(), err);
+      return errnoText("bind " + where(), err);
     }
     fd = new_fd;
     return {};
   }
 
-  void closeSocket() {
-    if (fd >= 0) ::close(fd);
-    fd = -1;
-  }
-
-  void lose(std::string why) {
-    closeSocket();
-    receiver.onLost(std::move(why));
-    next_open_at = backoff.dueFrom(monotonicNowNs());
-  }
-
-  // One datagram per wake-up, so that its samples go out before the next is read.
-  void receiveAvailable() {
-    for (;;) {
-      const ssize_t n = ::recv(fd, buffer.data(), buffer.size(), 0);
-      if (n >= 0) {
-        receiver.onBytes({buffer.data(), static_cast<std::size_t>(n)}, monotonicNowNs(), true);
-        if (receiver.framesSinceOpen()) backoff.reset();
-        return;
-      }
-      if (errno == EINTR) continue;
-      if (errno == EAGAIN || errno == EWOULDBLOCK) return;
-      return lose(errnoText("recv " + endpoint(), errno));
-    }
+  std::string pollFailure(short revents) const override {
+    return (revents & (POLLERR | POLLNVAL)) ? where() + ": socket error" : std::string();
   }
 
   UdpAngulationConfig config;
-  LinkReceiver receiver;
-  Backoff backoff;
-  Waker waker;
-  std::atomic<bool> stopped{false};
   sockaddr_in address{};
-  int fd = -1;
-  TimeNs next_open_at = 0;
-  // An IPv4 UDP payload is at most 65507 bytes, so a datagram is never truncated.
-  std::vector<std::uint8_t> buffer = std::vector<std::uint8_t>(65536);
 };
 
+}  // namespace
+
+SerialAngulationSource::SerialAngulationSource(SerialAngulationConfig config)
+    : AngulationLinkSource(std::make_unique<SerialLink>(std::move(config))) {
+  impl_->tryOpen();
+}
+
 UdpAngulationSource::UdpAngulationSource(UdpAngulationConfig config)
-    : impl_(std::make_unique<Impl>(std::move(config))) {}
+    : AngulationLinkSource(std::make_unique<UdpLink>(std::move(config))) {}
 
-UdpAngulationSource::~UdpAngulationSource() = default;
-
-std::string UdpAngulationSource::name() const { return "carm-udp:" + impl_->endpoint(); }
-
-std::uint16_t UdpAngulationSource::boundPort() const { return ntohs(impl_->address.sin_port); }
-
-void UdpAngulationSource::stop() {
-  impl_->stopped = true;
-  impl_->receiver.device().set(DeviceState::Stopped);
-  impl_->waker.signal();
+std::uint16_t UdpAngulationSource::boundPort() const {
+  return ntohs(static_cast<const UdpLink&>(*impl_).address.sin_port);
 }
-
-std::optional<Timed<Angulation>> UdpAngulationSource::next() {
-  Impl& s = *impl_;
-  while (!s.stopped) {
-    if (auto sample = s.receiver.pop()) return sample;
-    if (s.fd < 0) {
-      const TimeNs now = monotonicNowNs();
-      if (now >= s.next_open_at) {
-        if (std::string err = s.openSocket(); err.empty()) {
-          s.receiver.onOpened(monotonicNowNs());
-          continue;
-        } else {
-          s.receiver.onOpenFailed(std::move(err));
-          s.next_open_at = s.backoff.dueFrom(now);
-        }
-      }
-      s.waker.waitFor(std::min(s.next_open_at - now, s.config.link.poll_interval_ns));
-      continue;
-    }
-    pollfd fds[2] = {{s.fd, POLLIN, 0}, {s.waker.fd(), POLLIN, 0}};
-    if (::poll(fds, 2, pollTimeoutMs(s.config.link.poll_interval_ns)) < 0) {
-      if (errno != EINTR) s.lose(errnoText("poll " + s.endpoint(), errno));
-      continue;
-    }
-    if (fds[1].revents != 0) break;
-    if (fds[0].revents & POLLIN) s.receiveAvailable();
-    if (s.fd >= 0 && (fds[0].revents & (POLLERR | POLLNVAL))) s.lose(s.endpoint() + ": socket error");
-    s.receiver.checkSignal(monotonicNowNs());
-  }
-  return std::nullopt;
-}
-
-DeviceStatus UdpAngulationSource::status() const { return impl_->receiver.device().snapshot(); }
-LinkHealth UdpAngulationSource::health() const { return impl_->receiver.health(); }
-LinkStatus UdpAngulationSource::linkStatus() const { return impl_->receiver.status(); }
-
 
 }  // namespace carmd::drivers

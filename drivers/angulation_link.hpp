@@ -80,12 +80,29 @@ struct AngulationLinkOptions {
 
 // What the daemon holds whatever the transport: samples, the device's state and
 // the link's health. status() and the state in it are kept by the thread in next().
+// The reader loop is one (Impl); the transports below differ only in how they open,
+// read and fail. next() runs on one thread; stop(), status(), health() and
+// linkStatus() may be called from any thread. Destroy only once next() has returned.
 class AngulationLinkSource : public Source<Timed<Angulation>> {
  public:
-  virtual DeviceStatus status() const = 0;
-  virtual LinkHealth health() const = 0;
-  virtual LinkStatus linkStatus() const = 0;
+  ~AngulationLinkSource() override;
+  AngulationLinkSource(const AngulationLinkSource&) = delete;
+  AngulationLinkSource& operator=(const AngulationLinkSource&) = delete;
+
+  std::string name() const override;  // "carm-serial:<path>", "carm-udp:<address>:<port>"
+  std::optional<Timed<Angulation>> next() override;
+  void stop() override;
+
+  DeviceStatus status() const;
+  LinkHealth health() const;
+  LinkStatus linkStatus() const;
   bool isLive() const { return health() == LinkHealth::Receiving; }  // geometry may be shown as live
+
+  struct Impl;  // the reader loop over a transport (angulation_link.cpp)
+
+ protected:
+  explicit AngulationLinkSource(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
 };
 
 struct SerialAngulationConfig {
@@ -105,27 +122,10 @@ struct SerialAngulationConfig {
 // Reads the protocol from a serial device (USB-serial adapter, pty). Opens on
 // construction if it can; an absent or vanished device is the Lost state, not an
 // error: it is reopened with backoff from next(). Throws std::invalid_argument for a
-// baud rate termios does not know. next() runs on one thread; stop(), status(),
-// health() and linkStatus() may be called from any thread. Destroy only once next()
-// has returned.
+// baud rate termios does not know.
 class SerialAngulationSource final : public AngulationLinkSource {
  public:
   explicit SerialAngulationSource(SerialAngulationConfig config);
-  ~SerialAngulationSource() override;
-  SerialAngulationSource(const SerialAngulationSource&) = delete;
-  SerialAngulationSource& operator=(const SerialAngulationSource&) = delete;
-
-  std::string name() const override;  // "carm-serial:<path>"
-  std::optional<Timed<Angulation>> next() override;
-  void stop() override;
-
-  DeviceStatus status() const override;
-  LinkHealth health() const override;
-  LinkStatus linkStatus() const override;
-
- private:
-  struct Impl;
-  std::unique_ptr<Impl> impl_;
 };
 
 struct UdpAngulationConfig {
@@ -144,26 +144,11 @@ struct UdpAngulationConfig {
 // Reads the protocol from UDP datagrams (one or more whole frames per datagram; a
 // frame never spans datagrams). Binds on construction and throws std::system_error
 // if it cannot. UDP has no connection: silence shows as Stale (and NoSignal); Lost
-// only if the socket itself fails. Threading as SerialAngulationSource.
+// only if the socket itself fails.
 class UdpAngulationSource final : public AngulationLinkSource {
  public:
   explicit UdpAngulationSource(UdpAngulationConfig config);
-  ~UdpAngulationSource() override;
-  UdpAngulationSource(const UdpAngulationSource&) = delete;
-  UdpAngulationSource& operator=(const UdpAngulationSource&) = delete;
-
-  std::string name() const override;  // "carm-udp:<address>:<port>"
-  std::optional<Timed<Angulation>> next() override;
-  void stop() override;
-
   std::uint16_t boundPort() const;
-  DeviceStatus status() const override;
-  LinkHealth health() const override;
-  LinkStatus linkStatus() const override;
-
- private:
-  struct Impl;
-  std::unique_ptr<Impl> impl_;
 };
 
 }  // namespace carmd::drivers
