@@ -80,45 +80,62 @@ class Mailbox {
   MailboxCounters counters_;
 };
 
-// Input events must not be coalesced (a mouse delta lost is a mirror that lags),
-// so they queue; a bounded queue keeps a stuck consumer from growing memory.
+namespace detail {
+
+// What EventQueue and TimedHistory share: a bounded deque under a mutex that evicts
+// its oldest entry when full, and its counters.
 template <class T>
-class EventQueue {
+class BoundedRing {
  public:
-  explicit EventQueue(size_t capacity = 1024) : capacity_(capacity) {}
-
-  void publish(T value) {
-    std::lock_guard lock(mutex_);
-    ++counters_.published;
-    if (queue_.size() >= capacity_) {
-      queue_.pop_front();
-      ++counters_.dropped;
-    }
-    queue_.push_back(std::move(value));
-  }
-
-  // All events stamped at or before t, oldest first (T needs a t_ns member).
-  std::vector<T> drainUntil(TimeNs t) {
-    std::lock_guard lock(mutex_);
-    std::vector<T> out;
-    while (!queue_.empty() && queue_.front().t_ns <= t) {
-      out.push_back(std::move(queue_.front()));
-      queue_.pop_front();
-    }
-    counters_.taken += out.size();
-    return out;
-  }
-
   MailboxCounters counters() const {
     std::lock_guard lock(mutex_);
     return counters_;
   }
 
- private:
+ protected:
+  explicit BoundedRing(size_t capacity) : capacity_(capacity) {}
+
+  // Appends (counted as published); whether the oldest entry was evicted for it.
+  // The caller holds mutex_.
+  bool pushLocked(T value) {
+    ++counters_.published;
+    const bool evicted = items_.size() >= capacity_;
+    if (evicted) items_.pop_front();
+    items_.push_back(std::move(value));
+    return evicted;
+  }
+
   size_t capacity_;
   mutable std::mutex mutex_;
-  std::deque<T> queue_;
+  std::deque<T> items_;
   MailboxCounters counters_;
+};
+
+}  // namespace detail
+
+// Input events must not be coalesced (a mouse delta lost is a mirror that lags),
+// so they queue; a bounded queue keeps a stuck consumer from growing memory.
+template <class T>
+class EventQueue : public detail::BoundedRing<T> {
+ public:
+  explicit EventQueue(size_t capacity = 1024) : detail::BoundedRing<T>(capacity) {}
+
+  void publish(T value) {
+    std::lock_guard lock(this->mutex_);
+    if (this->pushLocked(std::move(value))) ++this->counters_.dropped;
+  }
+
+  // All events stamped at or before t, oldest first (T needs a t_ns member).
+  std::vector<T> drainUntil(TimeNs t) {
+    std::lock_guard lock(this->mutex_);
+    std::vector<T> out;
+    while (!this->items_.empty() && this->items_.front().t_ns <= t) {
+      out.push_back(std::move(this->items_.front()));
+      this->items_.pop_front();
+    }
+    this->counters_.taken += out.size();
+    return out;
+  }
 };
 
 template <class T>
@@ -127,36 +144,24 @@ struct Timed {
   T value{};
 };
 
+// A history's evictions are not drops: old samples are meant to age out.
 template <class T>
-class TimedHistory {
+class TimedHistory : public detail::BoundedRing<Timed<T>> {
  public:
-  explicit TimedHistory(size_t capacity = 256) : capacity_(capacity) {}
+  explicit TimedHistory(size_t capacity = 256) : detail::BoundedRing<Timed<T>>(capacity) {}
 
   void publish(Timed<T> sample) {
-    std::lock_guard lock(mutex_);
-    ++counters_.published;
-    if (ring_.size() >= capacity_) ring_.pop_front();
-    ring_.push_back(std::move(sample));
+    std::lock_guard lock(this->mutex_);
+    this->pushLocked(std::move(sample));
   }
 
   // The newest sample stamped at or before t: the value valid at t.
   std::optional<Timed<T>> validAt(TimeNs t) const {
-    std::lock_guard lock(mutex_);
-    for (auto it = ring_.rbegin(); it != ring_.rend(); ++it)
+    std::lock_guard lock(this->mutex_);
+    for (auto it = this->items_.rbegin(); it != this->items_.rend(); ++it)
       if (it->t_ns <= t) return *it;
     return std::nullopt;
   }
-
-  MailboxCounters counters() const {
-    std::lock_guard lock(mutex_);
-    return counters_;
-  }
-
- private:
-  size_t capacity_;
-  mutable std::mutex mutex_;
-  std::deque<Timed<T>> ring_;
-  MailboxCounters counters_;
 };
 
 }  // namespace carmd
