@@ -8,6 +8,8 @@
 #include <csignal>
 #include <cstdlib>
 #include <iostream>
+#include <string>
+#include <vector>
 
 #include "bench/bench_frame_path.hpp"
 #include "bench/bench_register.hpp"
@@ -31,6 +33,18 @@ void installSignalHandlers() {
   sigemptyset(&sa.sa_mask);
   sigaction(SIGINT, &sa, nullptr);
   sigaction(SIGTERM, &sa, nullptr);
+}
+
+// A command that only groups subcommands: one of them is required.
+CLI::App* addGroup(CLI::App& app, const std::string& name, const std::string& description) {
+  CLI::App* group = app.add_subcommand(name, description);
+  group->require_subcommand(1);
+  return group;
+}
+
+// --set, worded once for every command that reads the configuration.
+void addSetOption(CLI::App* cmd, std::vector<std::string>& sets) {
+  cmd->add_option("--set", sets, "Any config key: --set section.key=TOML-value (repeatable)");
 }
 
 }  // namespace
@@ -66,7 +80,7 @@ int main(int argc, char** argv) {
   run_cmd->add_option("--seed", run.seed, "Simulator seed (sim.seed)");
   run_cmd->add_option("--primary", run.primary_deg, "Primary angle, LAO + / RAO - (carm.primary_deg)");
   run_cmd->add_option("--secondary", run.secondary_deg, "Secondary angle, CRAN + / CAUD - (carm.secondary_deg)");
-  run_cmd->add_option("--set", run.sets, "Any config key: --set section.key=TOML-value (repeatable)");
+  addSetOption(run_cmd, run.sets);
 
   // carmd config
   std::optional<std::string> check_path;
@@ -75,8 +89,7 @@ int main(int argc, char** argv) {
 
   // carmd bench
   BenchFramePathFlags bench;
-  auto* bench_cmd = app.add_subcommand("bench", "Benchmarks (JSON on stdout)");
-  bench_cmd->require_subcommand(1);
+  auto* bench_cmd = addGroup(app, "bench", "Benchmarks (JSON on stdout)");
   auto* bench_frame = bench_cmd->add_subcommand("frame-path", "Per-frame composite cost (window/level + overlay + mirror)");
   bench_frame->add_option("--size", bench.size, "Frame width and height in pixels")->check(CLI::Range(64, 4096));
   bench_frame->add_option("--iterations", bench.iterations, "Timed frames")->check(CLI::Range(10, 100000));
@@ -124,13 +137,12 @@ int main(int argc, char** argv) {
   render_cmd->add_option("--soi", render.soi, "Spot of interest x y z (LPS mm); default: the volume's centre")
       ->expected(3);
   render_cmd->add_flag("--no-mirror", render.no_mirror, "Without the virtual mirror");
-  render_cmd->add_option("--set", render.sets, "Any config key: --set section.key=TOML-value (repeatable)");
+  addSetOption(render_cmd, render.sets);
 
   // carmd xa info
   std::string xa_path;
   bool xa_frames_only = false;
-  auto* xa_cmd = app.add_subcommand("xa", "DICOM XA runs (recorded angiography)");
-  xa_cmd->require_subcommand(1);
+  auto* xa_cmd = addGroup(app, "xa", "DICOM XA runs (recorded angiography)");
   auto* xa_info_cmd = xa_cmd->add_subcommand("info", "Frames, timing and C-arm geometry of an XA file, as JSON");
   xa_info_cmd->add_option("file", xa_path, "DICOM XA file")->required();
   xa_info_cmd->add_flag("--frames-only", xa_frames_only, "Decode frames and timing without requiring geometry");
@@ -168,13 +180,12 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"realtime", "step"}));
   replay_cmd->add_option("--record", replay_flags.record_dir, "Write frames, frames.jsonl and summary.json here");
   replay_cmd->add_flag("--overwrite", replay_flags.overwrite, "Replace an existing recording");
-  replay_cmd->add_option("--set", replay_flags.sets, "Any config key: --set section.key=TOML-value (repeatable)");
+  addSetOption(replay_cmd, replay_flags.sets);
 
   // carmd hid describe
   std::string hid_path;
   bool hid_json = false;
-  auto* hid_cmd = app.add_subcommand("hid", "HID mirror controllers");
-  hid_cmd->require_subcommand(1);
+  auto* hid_cmd = addGroup(app, "hid", "HID mirror controllers");
   auto* hid_describe_cmd =
       hid_cmd->add_subcommand("describe", "Parsed controls of a HID report descriptor (.bin, hid-recorder file or /dev/hidrawN)");
   hid_describe_cmd->add_option("source", hid_path, "Descriptor bytes, hid-recorder file (its R: line) or hidraw node")
@@ -192,8 +203,7 @@ int main(int argc, char** argv) {
 
   // carmd sim export
   ExportFlags exp;
-  auto* sim_cmd = app.add_subcommand("sim", "Simulator tools");
-  sim_cmd->require_subcommand(1);
+  auto* sim_cmd = addGroup(app, "sim", "Simulator tools");
   auto* export_cmd = sim_cmd->add_subcommand("export", "Write the phantom: volume (.mha), centerlines and ground truth");
   export_cmd->add_option("--dir", exp.dir, "Output directory")->required();
   export_cmd->add_option("--config", exp.config_path, "TOML file over the embedded default")->check(CLI::ExistingFile);
