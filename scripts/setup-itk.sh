@@ -7,16 +7,5 @@ set -euo pipefail
 
 package=libinsighttoolkit5-dev
 
-if dpkg-query -W -f='${Status}' "$package" 2>/dev/null | grep -q "install ok installed"; then
-  echo "setup-itk: $package $(dpkg-query -W -f='${Version}' "$package") present"
-  exit 0
-fi
-
-SUDO=""
-[ "$(id -u)" -eq 0 ] || SUDO="sudo"
-echo "setup-itk: installing $package"
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update -qq
-# Recommends pull in documentation and GUI bits the peer does not need.
-$SUDO apt-get install -y -qq --no-install-recommends "$package"
-echo "setup-itk: $package $(dpkg-query -W -f='${Version}' "$package") installed"
+"$(dirname "$0")/setup.sh" --only "$package"
+echo "setup-itk: $package $(dpkg-query -W -f='${Version}' "$package")"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs every Debian 12 package carmd's build, tests and benchmarks need.
 # Non-interactive and idempotent: packages already present are left alone.
+# `setup.sh --only PKG...` installs just those the same way (scripts/setup-itk.sh).
 set -euo pipefail
 
 packages=(
@@ -29,6 +30,11 @@ packages=(
   qemu-system-x86 busybox-static kmod cpio xz-utils zstd libelf1
 )
 
+if [ "${1:-}" = "--only" ]; then
+  shift
+  packages=("$@")
+fi
+
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -44,4 +50,5 @@ SUDO=""
 echo "setup: installing ${missing[*]}"
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
+# Recommends pull in documentation and GUI bits nothing here needs.
 $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
