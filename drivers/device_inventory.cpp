@@ -1,7 +1,5 @@
 #include "drivers/device_inventory.hpp"
 
-#include "drivers/hid_source.hpp"
-
 #include <fcntl.h>
 #include <hidapi/hidapi.h>
 #include <libusb-1.0/libusb.h>
@@ -12,7 +10,6 @@
 #include <algorithm>
 #include <cerrno>
 #include <cstring>
-#include <cwchar>
 #include <filesystem>
 
 namespace carmd::drivers {
@@ -57,12 +54,7 @@ void listHid(DeviceInventory& inv) {
     inv.problems.push_back("hidapi: hid_init failed");
     return;
   }
-  hid_device_info* all = hid_enumerate(0, 0);
-  for (const hid_device_info* d = all; d; d = d->next) {
-    inv.hid.push_back({d->path ? d->path : "", d->vendor_id, d->product_id, d->usage_page, d->usage,
-                       d->interface_number, narrowHidString(d->product_string)});
-  }
-  hid_free_enumeration(all);
+  inv.hid = enumerateHidDevices();
   hid_exit();
 }
 

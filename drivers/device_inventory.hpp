@@ -6,6 +6,8 @@
 #include <string>
 #include <vector>
 
+#include "drivers/hid_device_info.hpp"
+
 namespace carmd::drivers {
 
 struct V4l2Node {
@@ -18,15 +20,7 @@ struct V4l2Node {
   bool streaming = false;
 };
 
-struct HidNode {
-  std::string path;
-  std::uint16_t vendor_id = 0;
-  std::uint16_t product_id = 0;
-  std::uint16_t usage_page = 0;
-  std::uint16_t usage = 0;
-  int interface_number = -1;
-  std::string product;
-};
+using HidNode = HidDeviceInfo;  // the mirror source's enumeration, listed as is
 
 struct UsbNode {
   std::uint8_t bus = 0;

@@ -26,6 +26,18 @@ std::string narrowHidString(const wchar_t* w) {
   return out;
 }
 
+std::vector<HidDeviceInfo> enumerateHidDevices() {
+  std::vector<HidDeviceInfo> out;
+  hid_device_info* all = hid_enumerate(0, 0);
+  for (const hid_device_info* d = all; d; d = d->next) {
+    out.push_back({d->path ? d->path : "", d->vendor_id, d->product_id, d->usage_page, d->usage, d->interface_number,
+                   narrowHidString(d->manufacturer_string), narrowHidString(d->product_string),
+                   narrowHidString(d->serial_number)});
+  }
+  hid_free_enumeration(all);
+  return out;
+}
+
 namespace {
 
 
@@ -87,16 +99,8 @@ class HidapiBackend final : public HidBackend {
   HidapiBackend() : initialised_(hid_init() == 0) {}
 
   std::vector<HidDeviceInfo> enumerate() override {
-    std::vector<HidDeviceInfo> out;
-    if (!initialised_) return out;
-    hid_device_info* all = hid_enumerate(0, 0);
-    for (const hid_device_info* d = all; d; d = d->next) {
-      out.push_back({d->path ? d->path : "", d->vendor_id, d->product_id, d->usage_page, d->usage, d->interface_number,
-                     narrowHidString(d->manufacturer_string), narrowHidString(d->product_string),
-                     narrowHidString(d->serial_number)});
-    }
-    hid_free_enumeration(all);
-    return out;
+    if (!initialised_) return {};
+    return enumerateHidDevices();
   }
 
   std::vector<std::uint8_t> reportDescriptor(const std::string& path) override {
@@ -364,18 +368,10 @@ void HidMirrorSource::handleReport(std::span<const std::uint8_t> bytes, TimeNs t
     std::lock_guard lock(mutex_);
     ++counters_.reports;
     switch (report.status) {
-      case HidDecodeStatus::Ok:
-        ++counters_.decoded_reports;
-        break;
-      case HidDecodeStatus::ShortReport:
-        ++counters_.short_reports;
-        break;
-      case HidDecodeStatus::OversizedReport:
-        ++counters_.oversized_reports;
-        break;
-      case HidDecodeStatus::UnknownReportId:
-        ++counters_.unknown_id_reports;
-        break;
+      case HidDecodeStatus::Ok: ++counters_.decoded_reports; break;
+      case HidDecodeStatus::ShortReport: ++counters_.short_reports; break;
+      case HidDecodeStatus::OversizedReport: ++counters_.oversized_reports; break;
+      case HidDecodeStatus::UnknownReportId: ++counters_.unknown_id_reports; break;
     }
     // Decoded despite trailing bytes: still worth counting.
     if (report.ok() && report.report && bytes.size() > report.report->byteLength(descriptor_->usesReportIds()))

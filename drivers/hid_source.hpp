@@ -22,23 +22,10 @@
 #include "core/mirror_controller.hpp"
 #include "core/source.hpp"
 #include "drivers/hid_descriptor.hpp"
+#include "drivers/hid_device_info.hpp"
 #include "drivers/hid_mapping.hpp"
 
 namespace carmd::drivers {
-
-// One HID interface as enumeration reports it (hidapi gives one entry per top-level
-// collection, so one path may appear with several usages).
-struct HidDeviceInfo {
-  std::string path;  // /dev/hidrawN with the hidraw backend
-  std::uint16_t vendor_id = 0;
-  std::uint16_t product_id = 0;
-  std::uint16_t usage_page = 0;
-  std::uint16_t usage = 0;
-  int interface_number = -1;
-  std::string manufacturer;
-  std::string product;
-  std::string serial;
-};
 
 // Which device to use. Empty criteria match anything; all given criteria must match.
 struct HidSelector {
