@@ -29,6 +29,12 @@ int xioctl(int fd, unsigned long request, void* arg) {
   return rc;
 }
 
+std::string upperCase(std::string_view text) {
+  std::string upper(text);
+  for (auto& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+  return upper;
+}
+
 std::string errnoText(int err) { return std::string(std::strerror(err)) + " (errno " + std::to_string(err) + ")"; }
 
 std::string fixedString(const unsigned char* field, std::size_t size) {
@@ -94,55 +100,22 @@ bool meansDeviceLost(int err) { return err == ENODEV || err == EIO || err == ENX
 
 // ---- pixel formats ------------------------------------------------------------
 
-std::uint32_t fourccOf(CapturePixelFormat format) {
-  switch (format) {
-    case CapturePixelFormat::Grey: return V4L2_PIX_FMT_GREY;
-    case CapturePixelFormat::Y10: return V4L2_PIX_FMT_Y10;
-    case CapturePixelFormat::Y12: return V4L2_PIX_FMT_Y12;
-    case CapturePixelFormat::Y16: return V4L2_PIX_FMT_Y16;
-    case CapturePixelFormat::Yuyv: return V4L2_PIX_FMT_YUYV;
-    case CapturePixelFormat::Mjpeg: return V4L2_PIX_FMT_MJPEG;
-  }
-  return 0;
-}
+constexpr v4l2_detail::PixelFormatTable<CapturePixelFormat, 6> kCaptureFormats{
+    {{CapturePixelFormat::Grey, V4L2_PIX_FMT_GREY, "GREY", "", 8},
+     {CapturePixelFormat::Y10, V4L2_PIX_FMT_Y10, "Y10", "", 10},
+     {CapturePixelFormat::Y12, V4L2_PIX_FMT_Y12, "Y12", "", 12},
+     {CapturePixelFormat::Y16, V4L2_PIX_FMT_Y16, "Y16", "", 16},
+     {CapturePixelFormat::Yuyv, V4L2_PIX_FMT_YUYV, "YUYV", "", 8},
+     {CapturePixelFormat::Mjpeg, V4L2_PIX_FMT_MJPEG, "MJPG", "MJPEG", 8}},
+    {CapturePixelFormat::Grey, 0, "?", "", 8}};
 
+std::uint32_t fourccOf(CapturePixelFormat format) { return kCaptureFormats.of(format).fourcc; }
 std::optional<CapturePixelFormat> capturePixelFormatFromFourcc(std::uint32_t fourcc) {
-  for (auto f : {CapturePixelFormat::Grey, CapturePixelFormat::Y10, CapturePixelFormat::Y12, CapturePixelFormat::Y16,
-                 CapturePixelFormat::Yuyv, CapturePixelFormat::Mjpeg})
-    if (fourccOf(f) == fourcc) return f;
-  return std::nullopt;
+  return kCaptureFormats.withFourcc(fourcc);
 }
-
-std::string_view toString(CapturePixelFormat format) {
-  switch (format) {
-    case CapturePixelFormat::Grey: return "GREY";
-    case CapturePixelFormat::Y10: return "Y10";
-    case CapturePixelFormat::Y12: return "Y12";
-    case CapturePixelFormat::Y16: return "Y16";
-    case CapturePixelFormat::Yuyv: return "YUYV";
-    case CapturePixelFormat::Mjpeg: return "MJPG";
-  }
-  return "?";
-}
-
-std::optional<CapturePixelFormat> parseCapturePixelFormat(std::string_view text) {
-  std::string upper(text);
-  for (auto& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
-  if (upper == "MJPEG") upper = "MJPG";
-  for (auto f : {CapturePixelFormat::Grey, CapturePixelFormat::Y10, CapturePixelFormat::Y12, CapturePixelFormat::Y16,
-                 CapturePixelFormat::Yuyv, CapturePixelFormat::Mjpeg})
-    if (toString(f) == upper) return f;
-  return std::nullopt;
-}
-
-int significantBits(CapturePixelFormat format) {
-  switch (format) {
-    case CapturePixelFormat::Y10: return 10;
-    case CapturePixelFormat::Y12: return 12;
-    case CapturePixelFormat::Y16: return 16;
-    default: return 8;
-  }
-}
+std::string_view toString(CapturePixelFormat format) { return kCaptureFormats.of(format).name; }
+std::optional<CapturePixelFormat> parseCapturePixelFormat(std::string_view text) { return kCaptureFormats.named(text); }
+int significantBits(CapturePixelFormat format) { return kCaptureFormats.of(format).size; }
 
 std::string fourccText(std::uint32_t fourcc) {
   std::string s(4, ' ');

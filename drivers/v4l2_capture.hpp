@@ -197,6 +197,42 @@ std::vector<std::string> videoNodePaths();
 // `required_caps`. Throws V4l2Error listing the `role` ("capture", "output")
 // nodes there are.
 std::string resolveNode(const std::string& device, std::uint32_t required_caps, const std::string& role);
+
+// A driver's pixel-format table, each format once: its fourcc, its name (and an alias
+// config files may also use), and `size`: significant bits (capture) or bytes per
+// pixel (output). Out-of-range enum values get `unknown` (fourcc 0, "?").
+template <class Format>
+struct PixelFormatRow {
+  Format format;
+  std::uint32_t fourcc;
+  std::string_view name;
+  std::string_view alias;  // "" for none
+  int size;
+};
+std::string upperCase(std::string_view text);
+template <class Format, std::size_t N>
+struct PixelFormatTable {
+  PixelFormatRow<Format> rows[N];
+  PixelFormatRow<Format> unknown;
+
+  constexpr const PixelFormatRow<Format>& of(Format format) const {
+    for (const auto& row : rows)
+      if (row.format == format) return row;
+    return unknown;
+  }
+  std::optional<Format> withFourcc(std::uint32_t fourcc) const {
+    for (const auto& row : rows)
+      if (row.fourcc == fourcc) return row.format;
+    return std::nullopt;
+  }
+  // By name or alias, any case.
+  std::optional<Format> named(std::string_view text) const {
+    const std::string upper = upperCase(text);
+    for (const auto& row : rows)
+      if (row.name == upper || (!row.alias.empty() && row.alias == upper)) return row.format;
+    return std::nullopt;
+  }
+};
 }  // namespace v4l2_detail
 
 }  // namespace carmd::drivers

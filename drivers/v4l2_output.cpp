@@ -5,7 +5,6 @@
 #include <unistd.h>
 
 #include <algorithm>
-#include <cctype>
 #include <cerrno>
 #include <cmath>
 #include <opencv2/core/mat.hpp>
@@ -19,43 +18,17 @@ using v4l2_detail::errnoText;
 using v4l2_detail::fixedString;
 using v4l2_detail::xioctl;
 
-std::uint32_t fourccOf(OutputPixelFormat format) {
-  switch (format) {
-    case OutputPixelFormat::Grey: return V4L2_PIX_FMT_GREY;
-    case OutputPixelFormat::Yuyv: return V4L2_PIX_FMT_YUYV;
-    case OutputPixelFormat::Rgb24: return V4L2_PIX_FMT_RGB24;
-    case OutputPixelFormat::Bgr24: return V4L2_PIX_FMT_BGR24;
-  }
-  return 0;
-}
+constexpr v4l2_detail::PixelFormatTable<OutputPixelFormat, 4> kOutputFormats{
+    {{OutputPixelFormat::Grey, V4L2_PIX_FMT_GREY, "GREY", "", 1},
+     {OutputPixelFormat::Yuyv, V4L2_PIX_FMT_YUYV, "YUYV", "", 2},
+     {OutputPixelFormat::Rgb24, V4L2_PIX_FMT_RGB24, "RGB3", "RGB24", 3},
+     {OutputPixelFormat::Bgr24, V4L2_PIX_FMT_BGR24, "BGR3", "BGR24", 3}},
+    {OutputPixelFormat::Grey, 0, "?", "", 3}};
 
-std::string_view toString(OutputPixelFormat format) {
-  switch (format) {
-    case OutputPixelFormat::Grey: return "GREY";
-    case OutputPixelFormat::Yuyv: return "YUYV";
-    case OutputPixelFormat::Rgb24: return "RGB3";
-    case OutputPixelFormat::Bgr24: return "BGR3";
-  }
-  return "?";
-}
-
-std::optional<OutputPixelFormat> parseOutputPixelFormat(std::string_view text) {
-  std::string upper(text);
-  for (auto& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
-  if (upper == "RGB24") return OutputPixelFormat::Rgb24;
-  if (upper == "BGR24") return OutputPixelFormat::Bgr24;
-  for (auto f : {OutputPixelFormat::Grey, OutputPixelFormat::Yuyv, OutputPixelFormat::Rgb24, OutputPixelFormat::Bgr24})
-    if (toString(f) == upper) return f;
-  return std::nullopt;
-}
-
-int bytesPerPixel(OutputPixelFormat format) {
-  switch (format) {
-    case OutputPixelFormat::Grey: return 1;
-    case OutputPixelFormat::Yuyv: return 2;
-    default: return 3;
-  }
-}
+std::uint32_t fourccOf(OutputPixelFormat format) { return kOutputFormats.of(format).fourcc; }
+std::string_view toString(OutputPixelFormat format) { return kOutputFormats.of(format).name; }
+std::optional<OutputPixelFormat> parseOutputPixelFormat(std::string_view text) { return kOutputFormats.named(text); }
+int bytesPerPixel(OutputPixelFormat format) { return kOutputFormats.of(format).size; }
 
 namespace {
 
