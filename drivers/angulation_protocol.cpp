@@ -227,14 +227,21 @@ void AngulationDeframer::decodeFrame(std::span<const std::uint8_t> frame, std::v
   const std::uint8_t type = frame[4];
   // A newer minor version may append fields: read ours, ignore the rest.
   const std::span<const std::uint8_t> payload = frame.subspan(kHeaderBytes, frame.size() - kHeaderBytes - kCrcBytes);
+  // Every message payload starts with its sequence number and the C-arm's time.
+  const auto truncated = [&](std::size_t payload_bytes) {
+    if (payload.size() >= payload_bytes) return false;
+    ++counters_.malformed;
+    return true;
+  };
+  const auto stamped = [&](auto message) {
+    message.sequence = u32At(payload, 0);
+    message.carm_time_us = u64At(payload, 4);
+    noteSequence(message.sequence);
+    return message;
+  };
   if (type == static_cast<std::uint8_t>(MessageType::Sample)) {
-    if (payload.size() < kSamplePayloadBytes) {
-      ++counters_.malformed;
-      return;
-    }
-    AngulationSample s;
-    s.sequence = u32At(payload, 0);
-    s.carm_time_us = u64At(payload, 4);
+    if (truncated(kSamplePayloadBytes)) return;
+    AngulationSample s = stamped(AngulationSample{});
     Angulation& a = s.angulation;
     a.primary_deg = f64At(payload, 12);
     a.secondary_deg = f64At(payload, 20);
@@ -244,7 +251,6 @@ void AngulationDeframer::decodeFrame(std::span<const std::uint8_t> frame, std::v
     const std::uint16_t flags = u16At(payload, 68);
     a.moving = (flags & kFlagMoving) != 0;
     s.valid = (flags & kFlagValid) != 0;
-    noteSequence(s.sequence);
     if (!s.valid) {
       ++counters_.flagged_invalid;
       out.emplace_back(RejectedSample{s, "flagged not valid by the C-arm", true});
@@ -256,15 +262,9 @@ void AngulationDeframer::decodeFrame(std::span<const std::uint8_t> frame, std::v
       out.emplace_back(s);
     }
   } else if (type == static_cast<std::uint8_t>(MessageType::Heartbeat)) {
-    if (payload.size() < kHeartbeatPayloadBytes) {
-      ++counters_.malformed;
-      return;
-    }
-    CarmHeartbeat h;
-    h.sequence = u32At(payload, 0);
-    h.carm_time_us = u64At(payload, 4);
+    if (truncated(kHeartbeatPayloadBytes)) return;
+    CarmHeartbeat h = stamped(CarmHeartbeat{});
     h.status = u16At(payload, 12);
-    noteSequence(h.sequence);
     ++counters_.heartbeats;
     out.emplace_back(h);
   } else {

@@ -51,24 +51,12 @@ std::vector<std::int32_t> DicomPixels::stored(unsigned long k, bool as_monochrom
   if (inter->getCount() < count) throw DicomPixelError("fewer pixels than Rows x Columns");
   std::vector<std::int32_t> values;
   switch (inter->getRepresentation()) {
-    case EPR_Uint8:
-      widen<Uint8>(inter->getData(), count, values);
-      break;
-    case EPR_Sint8:
-      widen<Sint8>(inter->getData(), count, values);
-      break;
-    case EPR_Uint16:
-      widen<Uint16>(inter->getData(), count, values);
-      break;
-    case EPR_Sint16:
-      widen<Sint16>(inter->getData(), count, values);
-      break;
-    case EPR_Uint32:
-      widen<Uint32>(inter->getData(), count, values);
-      break;
-    case EPR_Sint32:
-      widen<Sint32>(inter->getData(), count, values);
-      break;
+    case EPR_Uint8: widen<Uint8>(inter->getData(), count, values); break;
+    case EPR_Sint8: widen<Sint8>(inter->getData(), count, values); break;
+    case EPR_Uint16: widen<Uint16>(inter->getData(), count, values); break;
+    case EPR_Sint16: widen<Sint16>(inter->getData(), count, values); break;
+    case EPR_Uint32: widen<Uint32>(inter->getData(), count, values); break;
+    case EPR_Sint32: widen<Sint32>(inter->getData(), count, values); break;
   }
   if (as_monochrome2 && image.getPhotometricInterpretation() == EPI_Monochrome1) {
     Uint16 bits = 0;  // BitsStored, else BitsAllocated (its default)

@@ -10,6 +10,7 @@
 #include <climits>
 #include <cmath>
 #include <cstdint>
+#include <type_traits>
 #include <cstring>
 #include <filesystem>
 #include <sstream>
@@ -139,25 +140,24 @@ void convertSamples(const unsigned char* src, size_t count, bool swap, float* ds
   }
 }
 
-void convertSamples(Scalar type, const unsigned char* src, size_t count, bool swap, float* dst) {
-  switch (type) {
-    case Scalar::U8:
-      return convertSamples<std::uint8_t>(src, count, swap, dst);
-    case Scalar::I8:
-      return convertSamples<std::int8_t>(src, count, swap, dst);
-    case Scalar::U16:
-      return convertSamples<std::uint16_t>(src, count, swap, dst);
-    case Scalar::I16:
-      return convertSamples<std::int16_t>(src, count, swap, dst);
-    case Scalar::U32:
-      return convertSamples<std::uint32_t>(src, count, swap, dst);
-    case Scalar::I32:
-      return convertSamples<std::int32_t>(src, count, swap, dst);
-    case Scalar::F32:
-      return convertSamples<float>(src, count, swap, dst);
-    case Scalar::F64:
-      return convertSamples<double>(src, count, swap, dst);
+// The C++ type of each Scalar, written once: calls f(std::type_identity<T>{}).
+template <class F>
+decltype(auto) visitScalar(Scalar s, F&& f) {
+  switch (s) {
+    case Scalar::U8: return f(std::type_identity<std::uint8_t>{});
+    case Scalar::I8: return f(std::type_identity<std::int8_t>{});
+    case Scalar::U16: return f(std::type_identity<std::uint16_t>{});
+    case Scalar::I16: return f(std::type_identity<std::int16_t>{});
+    case Scalar::U32: return f(std::type_identity<std::uint32_t>{});
+    case Scalar::I32: return f(std::type_identity<std::int32_t>{});
+    case Scalar::F32: return f(std::type_identity<float>{});
+    case Scalar::F64: return f(std::type_identity<double>{});
   }
+  return f(std::type_identity<std::uint8_t>{});  // not a Scalar: as bytes
+}
+
+void convertSamples(Scalar type, const unsigned char* src, size_t count, bool swap, float* dst) {
+  visitScalar(type, [&](auto t) { convertSamples<typename decltype(t)::type>(src, count, swap, dst); });
 }
 
 }  // namespace
@@ -274,21 +274,7 @@ Vector3d columnNorms(const Matrix3d& m) { return {m.col(0).norm(), m.col(1).norm
 
 
 size_t scalarSize(Scalar s) {
-  switch (s) {
-    case Scalar::U8:
-    case Scalar::I8:
-      return 1;
-    case Scalar::U16:
-    case Scalar::I16:
-      return 2;
-    case Scalar::U32:
-    case Scalar::I32:
-    case Scalar::F32:
-      return 4;
-    case Scalar::F64:
-      return 8;
-  }
-  return 1;
+  return visitScalar(s, [](auto t) { return sizeof(typename decltype(t)::type); });
 }
 
 std::unique_ptr<ByteSource> streamSource(std::istream& in) { return std::make_unique<StreamSource>(in); }
