@@ -21,6 +21,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <iomanip>
 #include <optional>
@@ -30,6 +31,7 @@
 #ifdef CARMD_HAVE_ITK
 #include "bench/itk_peer.hpp"
 #endif
+#include "core/error.hpp"
 #include "core/stats.hpp"
 #include "daemon/register.hpp"
 #include "registration/refine.hpp"
@@ -48,6 +50,9 @@ using Clock = std::chrono::steady_clock;
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
 constexpr double kSuccessMm = 2.0;      // van de Kraats: a registration within 2 mm mTRE succeeded
+// An accepted pose this far off is a wrong overlay shown as good (a single view
+// leaves ~1-2 mm of depth and out-of-plane error that its own image cannot see).
+constexpr double kWrongMm = 5.0;
 constexpr double kBinMm = 2.0;
 constexpr int kBins = 10;               // initial mTRE 0-20 mm
 constexpr double kCaptureSuccess = 0.95;
@@ -75,7 +80,7 @@ constexpr std::array<Group, 2> kGroups = {
 
 constexpr double kWarmTargetMs = 5.0;
 constexpr double kColdTargetMs = 50.0;
-constexpr double kAccuracyTargetMm = 1.0;
+constexpr double kAccuracyTargetMm = 0.5;
 constexpr double kRealTargetMm = 0.5;
 
 struct Quantiles {
@@ -109,6 +114,8 @@ struct CaseResult {
   double rotation_deg = 0.0, translation_mm = 0.0;
   double refine_ms = 0.0, features_ms = 0.0;
   RegistrationStatus status = RegistrationStatus::Failed;
+  std::string reason;
+  std::vector<ViewFit> fits;
 };
 
 struct SimWorld {
@@ -159,10 +166,12 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
     Eigen::Matrix4d pose;
     const auto t0 = Clock::now();
     if (frames.size() == 1) {
-      const RegistrationRecord rec = refineSingleView(w.scenario.model, frames[0].view.view, frames[0].view.maps, start.pose);
+      const RefineResult r = refineViews(w.scenario.model, std::span(&frames[0].view, 1), start.pose);
       c.refine_ms = msSince(t0);
-      pose = rec.pose;
-      c.status = rec.status;
+      pose = r.record.pose;
+      c.status = r.record.status;
+      c.reason = r.record.reason;
+      c.fits = r.views;
     } else {
       std::vector<RegistrationView> views;
       for (const SimFrame& f : frames) views.push_back(f.view);
@@ -171,6 +180,8 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
       c.refine_ms = msSince(t1);
       pose = r.record.pose;
       c.status = r.record.status;
+      c.reason = r.record.reason;
+      c.fits = r.views;
     }
     c.final_mtre = sim::meanTargetError(w.targets, pose);
     out.push_back(c);
@@ -217,9 +228,13 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
                       {"success_rate", n > 0 ? json(static_cast<double>(ok) / n) : json(nullptr)}};
   }
   std::vector<double> success_mtre, warm, cold;
-  int ok = 0, weak = 0, failed = 0;
+  int ok = 0, weak = 0, failed = 0, accepted_off = 0, accepted_wrong = 0;
   for (const CaseResult& c : cases) {
     if (succeeded(c)) success_mtre.push_back(c.final_mtre);
+    if (c.status != RegistrationStatus::Failed) {
+      accepted_off += c.final_mtre >= kSuccessMm;
+      accepted_wrong += c.final_mtre >= kWrongMm;
+    }
     warm.push_back(c.refine_ms);
     cold.push_back(c.features_ms + c.refine_ms);
     ok += c.status == RegistrationStatus::Ok;
@@ -238,6 +253,9 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
             {"mean_final_mtre_mm", success_mtre.empty() ? json(nullptr) : json(mean_success / static_cast<double>(success_mtre.size()))},
             {"median_final_mtre_mm", success_mtre.empty() ? json(nullptr) : json(median(success_mtre))}}},
           {"status", {{"ok", ok}, {"weak", weak}, {"failed", failed}}},
+          // Poses called good that are not: over the success threshold, and clearly wrong.
+          {"accepted_over_success_mm", accepted_off},
+          {"accepted_wrong", accepted_wrong},
           {"warm_refine_ms", quantilesJson(warm)},
           {"cold_ms", quantilesJson(cold)},
           {"features_ms", quantilesJson(features_ms)}};
@@ -286,7 +304,8 @@ json peerCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& sing
 #endif
 }
 
-json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>& all_warm, std::vector<double>& all_cold) {
+json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>& all_warm, std::vector<double>& all_cold,
+                   std::ostream* cases_out) {
   const SimWorld w = buildWorld();
   {  // Warm-up, untimed: first calls pay for allocations and library set-up.
     const sim::ConditionFrames clean = sim::makeConditionFrames(w.scenario, sim::FrameCondition::Clean, o.seed);
@@ -327,6 +346,22 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
     const double frames_ms = msSince(t_condition);
     const std::vector<CaseResult> results =
         runCases(w, single, cases, sim::mixSeed(o.seed, 0xCA5E0000ull + static_cast<std::uint64_t>(condition)));
+    if (cases_out) {
+      std::ostream& out = *cases_out;
+      for (const CaseResult& c : results) {
+        json fits = json::array();
+        for (const ViewFit& v : c.fits)
+          fits.push_back({{"inlier_fraction", v.inlier_fraction}, {"chance_inlier_fraction", v.chance_inlier_fraction},
+                          {"local_coverage", v.local_coverage}, {"chance_local_coverage", v.chance_local_coverage},
+                          {"coverage", v.coverage}, {"mean_inlier_px", v.mean_inlier_px},
+                          {"points_in_field", v.points_in_field}});
+        out << json{{"condition", sim::toString(condition)}, {"initial_mtre_mm", c.initial_mtre},
+                    {"final_mtre_mm", c.final_mtre}, {"rotation_deg", c.rotation_deg},
+                    {"translation_mm", c.translation_mm}, {"status", toString(c.status)}, {"reason", c.reason},
+                    {"fits", fits}}.dump()
+            << "\n";
+      }
+    }
     for (const CaseResult& c : results) {
       all_warm.push_back(c.refine_ms);
       all_cold.push_back(c.features_ms + c.refine_ms);
@@ -419,6 +454,9 @@ json realPhantomPart(const BenchRegisterOptions& o) {
   ro.model_path = model_path;
   ro.dicom_paths = paths;
   const json report = registerXa(ro);
+  if (report["pose"].is_null())
+    return {{"joint", {{"status", report["status"]}, {"reason", report["reason"]}}}, {"skipped", true},
+            {"reason", "the joint four-view registration failed: " + report["reason"].get<std::string>()}};
   const Eigen::Matrix4d joint_pose = poseFromRows(report["pose"]);
   json joint_views = json::array();
   for (const json& v : report["views"]) {
@@ -544,9 +582,10 @@ json targetsJson(const json& simulated, const json& real, const std::vector<doub
   }
   for (const json& c : simulated["conditions"]) {
     const std::string name = c["name"].get<std::string>();
-    if (name == "clean" || name == "noise")
-      t.push_back(target(name + ": mean final mTRE of successes", c["successes"]["mean_final_mtre_mm"], "<=",
-                         kAccuracyTargetMm, "mm"));
+    t.push_back(target(name + ": mean final mTRE of successes", c["successes"]["mean_final_mtre_mm"], "<=",
+                       kAccuracyTargetMm, "mm"));
+    t.push_back(target(name + ": accepted poses over 5 mm mTRE (wrong poses called good)", c["accepted_wrong"], "<=", 0,
+                       "cases"));
   }
   const bool have_real = !real.value("skipped", true);
   const auto realFigure = [&](const std::function<json()>& f) { return have_real ? f() : json(nullptr); };
@@ -591,6 +630,8 @@ void caseRow(std::ostringstream& os, const std::string& name, const json& c) {
      << std::setw(13) << (num(c["cold_ms"]["median"], 1) + "/" + num(c["cold_ms"]["p90"], 1)) << std::setw(14)
      << (std::to_string(c["status"]["ok"].get<int>()) + "/" + std::to_string(c["status"]["weak"].get<int>()) + "/" +
          std::to_string(c["status"]["failed"].get<int>()))
+     << std::setw(10) << (std::to_string(c["accepted_over_success_mm"].get<int>()) + "/" +
+                          std::to_string(c["accepted_wrong"].get<int>()))
      << "\n";
 }
 
@@ -621,7 +662,12 @@ json benchRegister(const BenchRegisterOptions& options) {
   const int cases =
       options.cases_per_condition > 0 ? options.cases_per_condition : (options.quick ? kQuickCases : kDefaultCases);
   std::vector<double> warm, cold;
-  const json simulated = simulatedPart(options, cases, warm, cold);
+  std::ofstream cases_file;
+  if (!options.cases_out.empty()) {
+    cases_file.open(options.cases_out);
+    if (!cases_file) throw InputError("--cases-out " + options.cases_out + ": cannot write");
+  }
+  const json simulated = simulatedPart(options, cases, warm, cold, cases_file.is_open() ? &cases_file : nullptr);
   const json real = realPhantomPart(options);
   return {{"benchmark", "register"},
           {"reference", "van de Kraats et al., IEEE TMI 24(9):1177-1189, 2005 (standardized 2D/3D evaluation)"},
@@ -654,10 +700,10 @@ std::string benchRegisterTable(const json& r) {
   os << std::left << std::setw(12) << "condition" << std::right << std::setw(6) << "cases" << std::setw(8) << "capture"
      << std::setw(9) << "<=10/5" << std::setw(9) << "<=20/10" << std::setw(7) << "all" << std::setw(13)
      << "mTRE mn/md" << std::setw(13) << "warm md/p90" << std::setw(13) << "cold md/p90" << std::setw(14)
-     << "ok/weak/fail" << "\n";
+     << "ok/weak/fail" << std::setw(10) << "acc>2/>5" << "\n";
   os << std::left << std::setw(12) << "" << std::right << std::setw(6) << "" << std::setw(8) << "mm" << std::setw(9)
      << "mm/deg" << std::setw(9) << "mm/deg" << std::setw(7) << "" << std::setw(13) << "mm" << std::setw(13) << "ms"
-     << std::setw(13) << "ms" << "\n";
+     << std::setw(13) << "ms" << std::setw(14) << "" << std::setw(10) << "mm" << "\n";
   for (const json& c : s["conditions"]) caseRow(os, c["name"].get<std::string>(), c);
   if (!s["joint_two_view"].is_null()) caseRow(os, "joint 2-view", s["joint_two_view"]);
   os << "(joint 2-view: " << (s["joint_two_view"].is_null() ? std::string("-") : s["joint_two_view"]["condition"].get<std::string>())

@@ -19,6 +19,7 @@ struct BenchRegisterOptions {
   int cases_per_condition = 0;   // 0: 1000, 100 per initial-error bin (quick: 30)
   std::uint32_t seed = 1;        // start poses, frame variants and noise
   std::string shared_data_dir;   // ../shared/data; empty or missing: the real-phantom part is skipped
+  std::string cases_out;         // non-empty: every simulated case as one JSON line here (for study)
 };
 
 // The whole report (JSON; fields described in bench_register.cpp's header comment).

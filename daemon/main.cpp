@@ -118,6 +118,8 @@ int main(int argc, char** argv) {
   bench_reg_cmd->add_option("--seed", bench_reg.seed, "Start poses, frame variants and noise");
   bench_reg_cmd->add_option("--shared", bench_reg.shared_data_dir,
                             "Shared real data (xa-phantom/); default $CARMD_SHARED_DATA or ../shared/data");
+  bench_reg_cmd->add_option("--cases-out", bench_reg.cases_out,
+                            "Write every simulated case (start, result, status, reason, fit figures) as JSON lines");
 
   // carmd devices
   bool devices_json = false;

@@ -33,7 +33,10 @@ json fitJson(const ViewFit& f) {
   return {{"points_in_field", f.points_in_field},       {"inlier_fraction", f.inlier_fraction},
           {"mean_px", f.mean_px},                       {"median_px", f.median_px},
           {"mean_inlier_px", f.mean_inlier_px},         {"mean_mm_detector", f.mean_mm_detector},
-          {"mean_mm_isocentre", f.mean_mm_isocentre}, {"median_mm_isocentre", f.median_mm_isocentre}};
+          {"mean_mm_isocentre", f.mean_mm_isocentre}, {"median_mm_isocentre", f.median_mm_isocentre},
+          {"chance_inlier_fraction", f.chance_inlier_fraction}, {"coverage", f.coverage},
+          {"chance_coverage", f.chance_coverage}, {"local_coverage", f.local_coverage},
+          {"chance_local_coverage", f.chance_local_coverage}, {"centreline_px", f.centreline_px}};
 }
 
 json angulationJson(const Angulation& a) {
@@ -52,6 +55,9 @@ PoseFile readPoseFile(const std::string& path) {
   } catch (const json::exception& e) {
     throw UsageError("--pose " + path + ": not JSON: " + e.what());
   }
+  if (j.is_object() && j.value("status", "") == "failed")
+    throw UsageError("--pose " + path + ": the registration it records failed (" + j.value("reason", "") +
+                     "): it holds no pose to apply");
   const json& rows = j.contains("pose") ? j["pose"] : j;
   Eigen::Matrix4d T;
   if (!rows.is_array() || rows.size() != 4) throw UsageError("--pose " + path + ": \"pose\" must be 4 rows of 4 numbers");
@@ -188,7 +194,11 @@ json registerXa(const RegisterOptions& options) {
   report["start"] = start;
   report["search"] = search_json;
   report["initial_pose"] = rowMajor(initial);
-  report["pose"] = rowMajor(final_pose);  // model -> patient (LPS), what --pose reads back
+  // model -> patient (LPS), what --pose reads back. A refused pose is reported apart,
+  // so that no later step applies it by accident.
+  const bool refused = !given && result.record.status == RegistrationStatus::Failed;
+  report["pose"] = refused ? json(nullptr) : rowMajor(final_pose);
+  report["refused_pose"] = refused ? rowMajor(final_pose) : json(nullptr);
   report["pose_frame"] = "model -> patient (DICOM LPS, mm) at the table position table_reference";
   const drivers::GeTablePosition reference =
       pose_file && pose_file->table_reference ? *pose_file->table_reference : drivers::readXaRun(xa.front().path).ge_table;
@@ -235,8 +245,9 @@ std::string registerReportText(const json& r) {
        << v["final"]["median_mm_isocentre"].get<double>() << "), " << std::setprecision(0)
        << 100 * v["final"]["inlier_fraction"].get<double>() << " % inliers" << std::setprecision(3) << "\n";
   }
-  os << "pose (model -> patient LPS):\n";
-  for (const json& row : r["pose"]) {
+  const bool refused = r["pose"].is_null();
+  os << (refused ? "refused pose, not to be applied (model -> patient LPS):\n" : "pose (model -> patient LPS):\n");
+  for (const json& row : refused ? r["refused_pose"] : r["pose"]) {
     os << "  ";
     for (const json& x : row) os << std::setw(11) << x.get<double>();
     os << "\n";

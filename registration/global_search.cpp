@@ -148,6 +148,8 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   shift_only.translation_only = true;
   shift_only.finest_level = static_cast<int>(coarsest);
   shift_only.weak_inlier_fraction = 0.0;
+  shift_only.min_local_coverage = -1.0;
+  shift_only.max_chance_inlier_fraction = 1.0;
   shift_only.max_translation_mm = 80.0;
   const size_t shifted = std::min(scored.size(), static_cast<size_t>(search.shifted_candidates));
   for (size_t i = 0; i < shifted; ++i) {
@@ -180,6 +182,8 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
   wide.weak_inlier_fraction = 0.0;
+  wide.min_local_coverage = -1.0;
+  wide.max_chance_inlier_fraction = 1.0;
   wide.fine_loss_scale_px = refine.loss_scale_px;  // the wide kernel on every level while far from the answer
   double best_score = std::numeric_limits<double>::infinity();
   Eigen::Matrix4d best_pose = Eigen::Matrix4d::Identity();

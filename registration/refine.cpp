@@ -4,6 +4,8 @@
 #include <ceres/cubic_interpolation.h>
 #include <ceres/rotation.h>
 
+#include <opencv2/imgproc.hpp>
+
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
@@ -325,6 +327,88 @@ ViewFit fitOf(const std::vector<Eigen::Vector3d>& in_field, const Eigen::Vector3
   return fit;
 }
 
+// The image side of a fit: how much of the frame's strong centreline the projected
+// model (every segment) explains, and what a random pose would score, from the
+// frame's grid of field samples. The band within coverage_px is drawn at full
+// resolution; "local" (within local_px) is read from a quarter-resolution
+// distance map of the drawn model, which is plenty for a 25 px radius.
+void addImageSide(const VesselModel& model, const Eigen::Matrix4d& pose, const RegistrationView& rv,
+                  const RefineParams& params, ViewFit& fit) {
+  const FeatureMaps& maps = rv.maps;
+  if (maps.vessel_mask.empty() || maps.distance.empty() || maps.field_samples.empty()) return;
+  const CarmView& view = rv.view;
+  constexpr int kQuarter = 4;
+  const cv::Size full = maps.vessel_mask.size();
+  cv::Mat band = cv::Mat::zeros(full, CV_8U);
+  cv::Mat coarse(cv::Size((full.width + kQuarter - 1) / kQuarter, (full.height + kQuarter - 1) / kQuarter), CV_8U,
+                 cv::Scalar(255));
+  std::vector<cv::Point> px(model.points.size());
+  std::vector<bool> front(model.points.size());
+  constexpr int kShift = 4;  // cv::line's fractional bits: sub-pixel end points
+  for (size_t i = 0; i < model.points.size(); ++i) {
+    const Eigen::Vector3d y = pose.topLeftCorner<3, 3>() * model.points[i] + pose.topRightCorner<3, 1>();
+    front[i] = view.depth(y) > 0.0;
+    const Eigen::Vector2d p = view.project(y);
+    px[i] = {static_cast<int>(std::lround(std::clamp(p.x(), -1e4, 1e4) * (1 << kShift))),
+             static_cast<int>(std::lround(std::clamp(p.y(), -1e4, 1e4) * (1 << kShift)))};
+  }
+  const int thickness = 2 * static_cast<int>(std::lround(params.coverage_px)) + 1;
+  for (const auto& [a, b] : model.segments) {
+    const size_t i = static_cast<size_t>(a), j = static_cast<size_t>(b);
+    if (!front[i] || !front[j]) continue;
+    cv::line(band, px[i], px[j], cv::Scalar(255), thickness, cv::LINE_8, kShift);
+    cv::line(coarse, px[i] / kQuarter, px[j] / kQuarter, cv::Scalar(0), 1, cv::LINE_8, kShift);
+  }
+  cv::Mat to_model;  // quarter-res px
+  cv::distanceTransform(coarse, to_model, cv::DIST_L2, cv::DIST_MASK_3, CV_32F);
+  const float local_q = static_cast<float>(params.local_px / kQuarter);
+  const auto isLocal = [&](const cv::Point& p) { return to_model.at<float>(p.y / kQuarter, p.x / kQuarter) <= local_q; };
+  const auto inBand = [&](const cv::Point& p) { return band.at<unsigned char>(p) != 0; };
+
+  int covered = 0, local = 0, local_covered = 0;
+  for (const cv::Point& p : maps.strong_centreline) {
+    const bool b = inBand(p);
+    covered += b;
+    if (isLocal(p)) {
+      ++local;
+      local_covered += b;
+    }
+  }
+  int near = 0, field_band = 0, field_local = 0, field_local_band = 0;
+  for (const cv::Point& p : maps.field_samples) {
+    near += maps.distance[0].at<double>(p) < params.inlier_px;
+    const bool b = inBand(p);
+    field_band += b;
+    if (isLocal(p)) {
+      ++field_local;
+      field_local_band += b;
+    }
+  }
+  const auto ratio = [](int a, int b) { return b > 0 ? static_cast<double>(a) / b : 0.0; };
+  fit.centreline_px = static_cast<int>(maps.strong_centreline.size());
+  fit.coverage = ratio(covered, fit.centreline_px);
+  fit.local_coverage = ratio(local_covered, local);
+  const int samples = static_cast<int>(maps.field_samples.size());
+  fit.chance_inlier_fraction = ratio(near, samples);
+  fit.chance_coverage = ratio(field_band, samples);
+  fit.chance_local_coverage = ratio(field_local_band, field_local);
+}
+
+// Why the image side refuses a fit, or empty.
+std::string imageSideProblem(const ViewFit& fit, const RefineParams& params, const std::string& label) {
+  const auto pct = [](double x) { return std::to_string(std::lround(100 * x)) + " %"; };
+  if (fit.chance_inlier_fraction > params.max_chance_inlier_fraction)
+    return label + "frame cannot confirm a pose: its centreline is mostly noise (a random pose has " +
+           pct(fit.chance_inlier_fraction) + " inliers)";
+  const double chance = fit.chance_local_coverage;
+  const double gain = chance < 1.0 ? (fit.local_coverage - chance) / (1.0 - chance) : 0.0;
+  if (!(gain >= params.min_local_coverage))
+    return label + "the model does not explain the vessels near it: " + pct(fit.local_coverage) +
+           " of them within " + std::to_string(std::lround(params.coverage_px)) + " px (a random pose: " + pct(chance) +
+           ")";
+  return {};
+}
+
 Eigen::Matrix4d composePose(const Eigen::Matrix4d& initial, const Eigen::Vector3d& centre, const double* angle_axis,
                             const double* translation) {
   double rot[9];
@@ -343,6 +427,39 @@ LevelMaps paddedLevels(const FeatureMaps& maps, double pad_slope, size_t count) 
   for (size_t l = 0; l < count; ++l)
     levels.push_back(std::make_unique<PaddedMap>(maps.distance[l], maps.scale[l], pad_slope));
   return levels;
+}
+
+// The quality gate over the views' fits at `pose`: Ok, Weak, or Failed with the reason.
+RegistrationRecord judge(const std::vector<ViewFit>& fits, const Eigen::Matrix4d& pose, bool converged,
+                         const RefineParams& params) {
+  int in_field = 0;
+  double inliers = 0.0, inlier_sum = 0.0;
+  for (const ViewFit& fit : fits) {
+    in_field += fit.points_in_field;
+    inliers += fit.inlier_fraction * fit.points_in_field;
+    inlier_sum += fit.mean_inlier_px * fit.inlier_fraction * fit.points_in_field;
+  }
+  const double inlier_fraction = inliers / std::max(1, in_field);
+  const double mean_inlier_px = inliers > 0.0 ? inlier_sum / inliers : 0.0;
+  std::ostringstream os;
+  os << std::lround(100 * inlier_fraction) << " % inliers, mean " << mean_inlier_px << " px";
+  std::string refused;
+  if (inlier_fraction < params.weak_inlier_fraction) refused = "too few inliers: " + os.str();
+  for (size_t i = 0; i < fits.size() && refused.empty(); ++i)
+    refused = imageSideProblem(fits[i], params, viewLabel(i, fits.size()));
+  if (!refused.empty()) return failedRecord(pose, refused);
+
+  RegistrationRecord rec;
+  rec.pose = pose;
+  rec.residual_px = mean_inlier_px;
+  const bool good = inlier_fraction >= params.ok_inlier_fraction && mean_inlier_px <= params.ok_mean_inlier_px;
+  if (good && converged) {
+    rec.status = RegistrationStatus::Ok;
+  } else {
+    rec.status = RegistrationStatus::Weak;
+    rec.reason = (converged ? "marginal quality: " : "did not converge in the iteration limit: ") + os.str();
+  }
+  return rec;
 }
 
 }  // namespace
@@ -415,39 +532,18 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
   result.iterations = iterations;
   result.cost = last.cost;
   result.depth_prior = depth_axis.has_value();
-  int in_field = 0;
-  double inliers = 0.0, inlier_sum = 0.0;
+  const Eigen::Matrix4d pose = composePose(initial_pose, centre, angle_axis, translation);
   for (size_t i = 0; i < views.size(); ++i) {
     const std::vector<Eigen::Vector3d> final_pts = pointsInField(pts, centre, views[i], angle_axis, translation);
     if (final_pts.size() < min_points)
       return failed(initial_pose, viewLabel(i, views.size()) + "model projects outside the image after refinement");
-    const ViewFit fit =
+    ViewFit fit =
         fitOf(final_pts, centre, views[i].view, *levels[i][finest], angle_axis, translation, params.inlier_px);
-    in_field += fit.points_in_field;
-    inliers += fit.inlier_fraction * fit.points_in_field;
-    inlier_sum += fit.mean_inlier_px * fit.inlier_fraction * fit.points_in_field;
+    addImageSide(model, pose, views[i], params, fit);
     result.views.push_back(fit);
   }
-  const double inlier_fraction = inliers / std::max(1, in_field);
-  const double mean_inlier_px = inliers > 0.0 ? inlier_sum / inliers : 0.0;
-  std::ostringstream os;
-  os << std::lround(100 * inlier_fraction) << " % inliers, mean " << mean_inlier_px << " px";
-  if (inlier_fraction < params.weak_inlier_fraction) {
-    RefineResult r = failed(initial_pose, "too few inliers: " + os.str());
-    r.views = std::move(result.views);
-    return r;
-  }
-
-  RegistrationRecord& rec = result.record;
-  rec.pose = composePose(initial_pose, centre, angle_axis, translation);
-  rec.residual_px = mean_inlier_px;
-  const bool good = inlier_fraction >= params.ok_inlier_fraction && mean_inlier_px <= params.ok_mean_inlier_px;
-  if (good && last.converged) {
-    rec.status = RegistrationStatus::Ok;
-  } else {
-    rec.status = RegistrationStatus::Weak;
-    rec.reason = (last.converged ? "marginal quality: " : "did not converge in the iteration limit: ") + os.str();
-  }
+  result.record = judge(result.views, pose, last.converged, params);
+  if (result.record.status == RegistrationStatus::Failed) result.record.pose = initial_pose;
   return result;
 }
 
@@ -457,14 +553,25 @@ RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& vi
   return refineViews(model, std::span(&single, 1), initial_pose, params).record;
 }
 
+RefineResult assessPose(const VesselModel& model, std::span<const RegistrationView> views, const Eigen::Matrix4d& pose,
+                        const RefineParams& params) {
+  if (std::string why = inputProblem(model, views, pose, params); !why.empty()) return failed(pose, std::move(why));
+  RefineResult result;
+  for (const RegistrationView& rv : views) result.views.push_back(evaluateFit(model, rv, pose, params));
+  result.record = judge(result.views, pose, true, params);
+  return result;
+}
+
 ViewFit evaluateFit(const VesselModel& model, const RegistrationView& rv, const Eigen::Matrix4d& pose,
                     const RefineParams& params) {
   if (model.points.empty() || rv.maps.distance.empty() || !pose.allFinite() || !rv.view.P.allFinite()) return {};
   const std::vector<Eigen::Vector3d> pts = posedSample(model, pose, params.max_points);
   const PaddedMap full(rv.maps.distance[0], rv.maps.scale[0], params.pad_slope);
   const double zero[3] = {0, 0, 0};
-  return fitOf(pointsInField(pts, Eigen::Vector3d::Zero(), rv, zero, zero), Eigen::Vector3d::Zero(), rv.view, full, zero,
-               zero, params.inlier_px);
+  ViewFit fit = fitOf(pointsInField(pts, Eigen::Vector3d::Zero(), rv, zero, zero), Eigen::Vector3d::Zero(), rv.view,
+                      full, zero, zero, params.inlier_px);
+  addImageSide(model, pose, rv, params, fit);
+  return fit;
 }
 
 }  // namespace carmd

@@ -50,6 +50,17 @@ struct RefineParams {
   double pad_slope = 1.0;            // distance growth per px outside the image (level px / level px)
   // Quality, on the full-res maps at the final pose (pooled over the views).
   double inlier_px = 2.0;            // a point within this distance of a centreline is an inlier
+  // The image side, what tells a fit to the vessels from a fit to noise ridges: the
+  // frame's strong centreline pixels within local_px of the projected model must be
+  // explained by it (within coverage_px), well beyond what a random pose achieves.
+  // On the GE phantom a right pose explains 82-94 %, poses ~110 deg wrong fitted to
+  // a noisy frame 14-32 % (chance ~20 %); on simulated frames right >= 86 %, wrong <= 62 %.
+  double coverage_px = 3.0;
+  double local_px = 25.0;
+  double min_local_coverage = 0.7;   // chance-corrected: (c - chance) / (1 - chance)
+  // A frame whose centreline is so dense that a random pose has this fraction of
+  // inliers cannot confirm any pose (e.g. the first, noisy frame of a run).
+  double max_chance_inlier_fraction = 0.3;
   double ok_inlier_fraction = 0.6;   // real centerline models are rarely all visible
   double ok_mean_inlier_px = 1.0;
   double weak_inlier_fraction = 0.4;
@@ -71,6 +82,13 @@ struct ViewFit {
   double mean_mm_detector = 0.0;  // mean_px at the detector's pixel pitch
   double mean_mm_isocentre = 0.0;  // ... scaled back to the isocentre plane (x SOD / SID)
   double median_mm_isocentre = 0.0;
+  // The other direction: how much of the frame's centreline the projected model explains.
+  double chance_inlier_fraction = 0.0;  // field pixels within inlier_px of a centreline: what a random pose gets
+  double coverage = 0.0;        // centreline pixels within coverage_px of the projected model
+  double chance_coverage = 0.0;  // field pixels within coverage_px of it
+  double local_coverage = 0.0;  // ... of those within local_px of it
+  double chance_local_coverage = 0.0;
+  int centreline_px = 0;
 };
 
 struct RefineResult {
@@ -90,6 +108,11 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
 // The single-view case (tracking): a depth prior holds the depth.
 RegistrationRecord refineSingleView(const VesselModel& model, const CarmView& view, const FeatureMaps& maps,
                                     const Eigen::Matrix4d& initial_pose, const RefineParams& params = {});
+
+// The quality gate alone, on `pose` as it stands (no refinement): the status and
+// reason refineViews would give a refinement that converged there.
+RefineResult assessPose(const VesselModel& model, std::span<const RegistrationView> views, const Eigen::Matrix4d& pose,
+                        const RefineParams& params = {});
 
 // How `pose` projects into one view, without refining (e.g. a pose fitted on other views).
 ViewFit evaluateFit(const VesselModel& model, const RegistrationView& view, const Eigen::Matrix4d& pose,

@@ -107,17 +107,30 @@ cv::Mat exposedFieldOf(const cv::Mat& img, double dark_fraction) {
   return field;
 }
 
-// Drops centreline fragments of fewer than min_px pixels: noise, not vessels.
-void dropShortFragments(cv::Mat& mask, int min_px) {
-  if (min_px <= 1) return;
+// Drops centreline fragments of fewer than min_px pixels (noise, not vessels) and
+// lists the pixels of those of at least strong_px.
+void dropShortFragments(cv::Mat& mask, int min_px, int strong_px, std::vector<cv::Point>& strong) {
   cv::Mat labels, stats, centroids;
   const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids, 8, CV_32S);
   for (int r = 0; r < mask.rows; ++r) {
     const int* l = labels.ptr<int>(r);
     unsigned char* m = mask.ptr<unsigned char>(r);
-    for (int c = 0; c < mask.cols; ++c)
-      if (m[c] && l[c] > 0 && l[c] < n && stats.at<int>(l[c], cv::CC_STAT_AREA) < min_px) m[c] = 0;
+    for (int c = 0; c < mask.cols; ++c) {
+      if (!m[c] || l[c] <= 0 || l[c] >= n) continue;
+      const int area = stats.at<int>(l[c], cv::CC_STAT_AREA);
+      if (area < min_px) m[c] = 0;
+      else if (area >= strong_px) strong.emplace_back(c, r);
+    }
   }
+}
+
+std::vector<cv::Point> gridInside(const cv::Mat& mask, int step) {
+  std::vector<cv::Point> out;
+  step = std::max(1, step);
+  for (int r = step / 2; r < mask.rows; r += step)
+    for (int c = step / 2; c < mask.cols; c += step)
+      if (mask.at<unsigned char>(r, c)) out.emplace_back(c, r);
+  return out;
 }
 
 // Non-maximum suppression across the vessel: the ridge of the response is the centreline.
@@ -182,7 +195,8 @@ FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& para
   const float top = percentileInside(ves.value, inside, 0.999);
   const float threshold = std::max(static_cast<float>(params.min_vesselness), static_cast<float>(params.threshold_frac) * top);
   maps.vessel_mask = centreline(ves, inside, threshold);
-  dropShortFragments(maps.vessel_mask, params.min_centreline_px);
+  dropShortFragments(maps.vessel_mask, params.min_centreline_px, params.strong_centreline_px, maps.strong_centreline);
+  maps.field_samples = gridInside(inside, params.field_sample_step_px);
   maps.vessel_fraction = static_cast<double>(cv::countNonZero(maps.vessel_mask)) / shutter_pixels;
   if (maps.vessel_fraction > 0.0) buildPyramid(maps.vessel_mask, std::max(1, params.levels), maps);
   return maps;

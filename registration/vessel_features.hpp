@@ -22,6 +22,10 @@ struct FeatureParams {
   double collimator_fraction = 0.45;
   int min_centreline_px = 4;       // shorter 8-connected centreline fragments are noise
   int levels = 3;                  // pyramid levels, each half the previous
+  // Centreline fragments at least this long are "strong": vessels, not noise ridges.
+  // What the projected model must explain (the image side of the quality check).
+  int strong_centreline_px = 20;
+  int field_sample_step_px = 8;    // grid of field pixels: what a random pose would score
 };
 
 struct FeatureMaps {
@@ -30,6 +34,8 @@ struct FeatureMaps {
   cv::Mat vessel_mask;            // CV_8U full-res centreline mask (255 = centreline)
   cv::Mat field_mask;             // CV_8U full-res, 255 where vessels can be detected (eroded shutter)
   double vessel_fraction = 0.0;   // centreline pixels / pixels inside the shutter
+  std::vector<cv::Point> strong_centreline;  // pixels of the long centreline fragments
+  std::vector<cv::Point> field_samples;      // a regular grid over field_mask
 };
 
 // An empty frame (or one without any pixel inside a shutter) gives maps with

@@ -133,3 +133,10 @@ add_executable(carmd_display_hil_tests test_display.cpp)
 target_compile_definitions(carmd_display_hil_tests PRIVATE CARMD_DISPLAY_HIL_TESTS)
 target_link_libraries(carmd_display_hil_tests PRIVATE carmd_render GTest::gtest_main ${OpenCV_LIBS} PkgConfig::CARMD_DRM)
 gtest_discover_tests(carmd_display_hil_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS hil-guest TIMEOUT 300)
+
+# The registration quality gate on the real GE frames: wrong poses refused on every frame.
+add_executable(carmd_registration_gate_tests test_registration_gate.cpp)
+target_link_libraries(carmd_registration_gate_tests PRIVATE carmd_daemon carmd_registration carmd_drivers carmd_core
+                                                            GTest::gtest_main)
+target_compile_definitions(carmd_registration_gate_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+gtest_discover_tests(carmd_registration_gate_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 600)

@@ -347,6 +347,14 @@ TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
   ASSERT_EQ(recs.size(), 14u);  // IM1 has 14 frames
   for (const auto& rec : recs) {
     EXPECT_EQ(rec["overlay_state"], "live") << rec["overlay_reason"];
+    if (&rec == &recs.front()) {
+      // IM1's first frame is mostly noise: it cannot confirm any pose, and says so
+      // (the pose drawn stays the given one, the banner and the record say why).
+      EXPECT_EQ(rec["registration"]["status"], "failed") << rec["registration"];
+      EXPECT_NE(rec["registration"]["reason"].get<std::string>().find("cannot confirm"), std::string::npos)
+          << rec["registration"];
+      continue;
+    }
     EXPECT_EQ(rec["registration"]["status"], "ok") << rec["registration"];
     EXPECT_LT(rec["registration"]["residual_px"].get<double>(), 1.0);
     EXPECT_EQ(rec["registration"]["t_frame_ns"], rec["t_capture_ns"]);
