@@ -6,6 +6,8 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <optional>
+#include <utility>
 #include <numbers>
 #include <random>
 #include <vector>
@@ -100,6 +102,68 @@ std::vector<Eigen::Vector3d> posedPoints(const std::vector<Eigen::Vector3d>& pts
   return out;
 }
 
+// Chamfer matching over every in-plane shift at once: the mean truncated distance
+// of the projected points, for each shift of them across one view's coarsest map,
+// is a cross-correlation of their point image with the map (cv::matchTemplate,
+// DFT-based for large templates). The map is padded with the truncation value so a
+// shift that carries points off the image pays for them.
+class InPlaneChamfer {
+ public:
+  InPlaneChamfer(const RegistrationView& rv, size_t level, double truncate_px)
+      : view_(rv.view), scale_(rv.maps.scale[level] * kHalf), cap_(static_cast<float>(truncate_px * scale_)) {
+    // Half the coarsest level again: the shift is polished afterwards anyway.
+    const cv::Mat& coarse = rv.maps.distance[level];
+    cv::Mat half;
+    cv::resize(coarse, half, {(coarse.cols + 1) / 2, (coarse.rows + 1) / 2}, 0, 0, cv::INTER_AREA);
+    half.convertTo(map_, CV_32F, kHalf);
+    cv::min(map_, cap_, map_);
+  }
+
+  // The mean truncated distance (full-res px) at the best shift, and that shift as a
+  // 3D translation parallel to the detector at the depth of `anchor`.
+  std::pair<double, Eigen::Vector3d> bestShift(const std::vector<Eigen::Vector3d>& posed,
+                                               const Eigen::Vector3d& anchor) const {
+    std::vector<cv::Point> at;
+    int c0 = INT32_MAX, r0 = INT32_MAX, c1 = INT32_MIN, r1 = INT32_MIN;
+    for (const Eigen::Vector3d& y : posed) {
+      if (!(view_.depth(y) > 0.0)) continue;
+      const Eigen::Vector2d px = view_.project(y);
+      const cv::Point p(static_cast<int>(std::lround((px.x() + 0.5) * scale_ - 0.5)),
+                        static_cast<int>(std::lround((px.y() + 0.5) * scale_ - 0.5)));
+      if (std::abs(p.x) > 100000 || std::abs(p.y) > 100000) continue;
+      at.push_back(p);
+      c0 = std::min(c0, p.x), r0 = std::min(r0, p.y), c1 = std::max(c1, p.x), r1 = std::max(r1, p.y);
+    }
+    if (at.empty() || c1 - c0 >= map_.cols || r1 - r0 >= map_.rows) return {truncateFull(), Eigen::Vector3d::Zero()};
+    cv::Mat templ = cv::Mat::zeros(r1 - r0 + 1, c1 - c0 + 1, CV_32F);
+    for (const cv::Point& p : at) templ.at<float>(p.y - r0, p.x - c0) += 1.0f;
+    // Placements keep at least the template's centre on the image.
+    const int pad_c = templ.cols / 2, pad_r = templ.rows / 2;
+    cv::Mat padded;
+    cv::copyMakeBorder(map_, padded, pad_r, pad_r, pad_c, pad_c, cv::BORDER_CONSTANT, cv::Scalar(cap_));
+    cv::Mat score;
+    cv::matchTemplate(padded, templ, score, cv::TM_CCORR);
+    double lo = 0.0;
+    cv::Point best;
+    cv::minMaxLoc(score, &lo, nullptr, &best, nullptr);
+    // Template origin at (best - pad) in map px; it sat at (c0, r0).
+    const double dc = (best.x - pad_c - c0) / scale_, dr = (best.y - pad_r - r0) / scale_;
+    const Eigen::Vector2d a = view_.project(anchor);
+    const double to_depth = view_.depth(anchor) / view_.angulation.sid_mm;
+    const Eigen::Vector3d shift =
+        (view_.detectorPoint(a.x() + dc, a.y() + dr) - view_.detectorPoint(a.x(), a.y())) * to_depth;
+    return {lo / static_cast<double>(at.size()) / scale_, shift};
+  }
+
+ private:
+  static constexpr double kHalf = 0.5;
+  double truncateFull() const { return cap_ / scale_; }
+  const CarmView& view_;
+  double scale_;
+  float cap_;
+  cv::Mat map_;
+};
+
 double angleBetweenDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
   return Eigen::AngleAxisd(a.transpose() * b).angle() * 180.0 / std::numbers::pi;
 }
@@ -126,6 +190,15 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   const std::vector<Eigen::Vector3d> pts = strided(model, search.max_points);
   const Eigen::Vector3d model_centroid = model.centroid();
   out.centroid_lps = triangulateVesselCentroid(views);
+  if (views.size() == 1 && refine.depth_anchor_pose) {
+    // One view and a pose that knows the depth (the machine pose): the centroid goes
+    // on the same ray, at the depth that pose gives the model's centroid.
+    const CarmView& v = views[0].view;
+    const Eigen::Matrix4d& A = *refine.depth_anchor_pose;
+    const double depth = v.depth(A.topLeftCorner<3, 3>() * model_centroid + A.topRightCorner<3, 1>());
+    const Eigen::Vector3d ray = (out.centroid_lps - v.source).normalized();
+    if (depth > 0.0 && ray.dot(v.beam) > 0.0) out.centroid_lps = v.source + ray * (depth / ray.dot(v.beam));
+  }
   const size_t coarsest = views[0].maps.distance.size() - 1;
 
   struct Scored {
@@ -134,17 +207,32 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     Eigen::Vector3d t;  // model -> patient translation
   };
   std::vector<Scored> scored;
+  const std::optional<InPlaneChamfer> chamfer =
+      views.size() == 1 ? std::optional<InPlaneChamfer>(std::in_place, views[0], coarsest, search.truncate_px)
+                        : std::nullopt;
   for (const Eigen::Matrix3d& R : uniformRotations(search.rotation_samples, search.seed))
   {
     const Eigen::Matrix4d T = poseAbout(R, model_centroid, out.centroid_lps);
+    if (chamfer) {
+      // One view: every orientation gets its best shift in the detector plane (depth
+      // held where the centroid was put), so no orientation is judged off-centre.
+      const auto [score, shift] = chamfer->bestShift(posedPoints(pts, T), out.centroid_lps);
+      scored.push_back({score, R, T.topRightCorner<3, 1>() + shift});
+      continue;
+    }
     scored.push_back({truncatedScore(posedPoints(pts, T), views, coarsest, search.truncate_px), R,
                       T.topRightCorner<3, 1>()});
   }
   std::sort(scored.begin(), scored.end(), [](const Scored& a, const Scored& b) { return a.score < b.score; });
+  // Where nothing holds the depth (no anchor pose), it starts at the isocentre's and
+  // is only loosely held: the object sits within a few cm of the isocentre, and a
+  // table move shifts it (IM8 alone needs ~30 mm of freedom).
+  RefineParams base = refine;
+  if (!refine.depth_anchor_pose) base.depth_sigma_mm = std::max(refine.depth_sigma_mm, search.free_depth_sigma_mm);
 
   // The best orientations get their own shift (translation-only, coarsest level):
   // the triangulated centroid is only as good as the vessels' image centroids.
-  RefineParams shift_only = refine;
+  RefineParams shift_only = base;
   shift_only.translation_only = true;
   shift_only.finest_level = static_cast<int>(coarsest);
   shift_only.weak_inlier_fraction = 0.0;
@@ -153,7 +241,9 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   shift_only.max_translation_mm = 80.0;
   const size_t shifted = std::min(scored.size(), static_cast<size_t>(search.shifted_candidates));
   for (size_t i = 0; i < shifted; ++i) {
-    const Eigen::Matrix4d start = poseAbout(scored[i].R, model_centroid, out.centroid_lps);
+    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
+    start.topLeftCorner<3, 3>() = scored[i].R;
+    start.topRightCorner<3, 1>() = scored[i].t;
     const RefineResult r = refineViews(model, views, start, shift_only);
     const Eigen::Matrix4d& pose = r.record.pose;
     scored[i].t = pose.topRightCorner<3, 1>();
@@ -178,35 +268,66 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   // Candidates are refined without the quality gate (a wrong orientation is told
   // apart by its score, not refused early); the winner is refined once more with
   // the caller's parameters, whose checks give the status.
-  RefineParams wide = refine;
+  RefineParams wide = base;
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
   wide.weak_inlier_fraction = 0.0;
   wide.min_local_coverage = -1.0;
   wide.max_chance_inlier_fraction = 1.0;
   wide.fine_loss_scale_px = refine.loss_scale_px;  // the wide kernel on every level while far from the answer
+  // Both directions: the model's distance to the centrelines (0..1 of the
+  // truncation) plus the part of the vessels near it the model leaves unexplained.
+  const auto fitScore = [&](const RefineResult& r) {
+    double unexplained = 0.0;
+    for (const ViewFit& f : r.views) {
+      const double chance = f.chance_local_coverage;
+      unexplained += 1.0 - (chance < 1.0 ? (f.local_coverage - chance) / (1.0 - chance) : 0.0);
+    }
+    unexplained /= static_cast<double>(std::max<size_t>(1, r.views.size()));
+    return truncatedScore(posedPoints(pts, r.record.pose), views, 0, search.truncate_px) / search.truncate_px +
+           unexplained;
+  };
   double best_score = std::numeric_limits<double>::infinity();
   Eigen::Matrix4d best_pose = Eigen::Matrix4d::Identity();
-  for (const Scored* s : picked) {
-    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
-    start.topLeftCorner<3, 3>() = s->R;
-    start.topRightCorner<3, 1>() = s->t;
+  const auto consider = [&](const Eigen::Matrix4d& start) {
     const RefineResult r = refineViews(model, views, start, wide);
     ++out.candidates_refined;
-    if (r.record.status == RegistrationStatus::Failed) continue;
-    const double score = truncatedScore(posedPoints(pts, r.record.pose), views, 0, search.truncate_px);
+    if (r.record.status == RegistrationStatus::Failed) return;
+    const double score = fitScore(r);
     if (score < best_score) {
       best_score = score;
       best_pose = r.record.pose;
       out.start_pose = start;
     }
+  };
+  for (const Scored* s : picked) {
+    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
+    start.topLeftCorner<3, 3>() = s->R;
+    start.topRightCorner<3, 1>() = s->t;
+    consider(start);
   }
-  if (std::isfinite(best_score)) {
-    out.best = refineViews(model, views, best_pose, refine);
-  } else {
+  if (!std::isfinite(best_score)) {
     out.best.record.status = RegistrationStatus::Failed;
     out.best.record.reason = "no orientation candidate refined successfully";
+    out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return out;
   }
+  // Polish: the winner turned a few degrees about each axis and refined again; a
+  // refinement can stop in a shallow minimum next to the true one (IM8 alone: 2.7 deg).
+  for (int round = 0; round < search.polish_rounds; ++round) {
+    const Eigen::Matrix4d centre = best_pose;
+    const Eigen::Vector3d about = centre.topLeftCorner<3, 3>() * model_centroid + centre.topRightCorner<3, 1>();
+    for (int axis = 0; axis < 3; ++axis)
+      for (const double deg : {-search.polish_deg, search.polish_deg}) {
+        Eigen::Matrix4d turn = Eigen::Matrix4d::Identity();
+        turn.topLeftCorner<3, 3>() =
+            Eigen::AngleAxisd(deg * std::numbers::pi / 180.0, Eigen::Vector3d::Unit(axis)).toRotationMatrix();
+        turn.topRightCorner<3, 1>() = about - turn.topLeftCorner<3, 3>() * about;
+        consider(turn * centre);
+      }
+    if (best_pose == centre) break;  // no neighbour did better
+  }
+  out.best = refineViews(model, views, best_pose, base);
   out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return out;
 }

@@ -19,6 +19,9 @@ struct GlobalSearchParams {
   int candidates = 16;           // best of those refined with refineViews
   double truncate_px = 12.0;    // full-res px: a point's score saturates beyond this
   int max_points = 150;         // model points used for scoring
+  double polish_deg = 4.0;      // the winner is turned this much about each axis and refined again
+  int polish_rounds = 3;
+  double free_depth_sigma_mm = 30.0;  // depth prior when refine.depth_anchor_pose does not hold the depth
   std::uint32_t seed = 1;       // the sample set is deterministic
 };
 
@@ -30,10 +33,12 @@ struct GlobalSearchResult {
   double seconds = 0.0;
 };
 
-// Places the centroid (one view: on the central ray at the isocentre's depth,
-// shifted to the vessels' image centroid), scores every sampled orientation,
-// refines the best `candidates` and returns the one with the lowest mean
-// full-res distance over the views.
+// Places the centroid (one view: on the ray through the vessels' image centroid, at
+// the depth refine.depth_anchor_pose gives the model's centroid, else at the
+// isocentre's), scores every sampled orientation (one view: each at its best shift
+// in the detector plane, by chamfer matching), refines the best `candidates`, keeps
+// the one that best explains the views both ways (model to vessels, vessels to
+// model), polishes it, and refines it with the caller's checks.
 GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
                                     const GlobalSearchParams& search = {}, const RefineParams& refine = {});
 

@@ -366,6 +366,24 @@ TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
   fs::remove_all(dir);
 }
 
+// One recorded run alone, no pose: replay registers the model on the run itself
+// (single-view search) and tracks every frame from there.
+TEST(Cli, ReplayOfOneGeRunWithoutAPoseRegistersOnTheRunItself) {
+  const std::string d = std::string(CARMD_SHARED_DATA) + "/xa-phantom/";
+  const fs::path dir = freshDir("cli-replay-nopose");
+  const auto replay = runCarmd("replay " + d + "IM5.dcm --model " + d + "centerlines.vtk --pacing step --record " +
+                               (dir / "replay").string());
+  ASSERT_EQ(replay.exit_code, 0) << replay.output;
+  EXPECT_NE(replay.output.find("registered on the run (search, ok)"), std::string::npos) << replay.output;
+  const auto recs = readJsonl(dir / "replay" / "frames.jsonl");
+  ASSERT_EQ(recs.size(), 16u);  // IM5 has 16 frames
+  for (const auto& rec : recs) {
+    EXPECT_EQ(rec["overlay_state"], "live") << rec["overlay_reason"];
+    EXPECT_EQ(rec["registration"]["status"], "ok") << rec["registration"];
+  }
+  fs::remove_all(dir);
+}
+
 // The bench display: a run shows its frames in an X11 window (under an Xvfb this
 // test starts); without an X server the run refuses to start, naming why.
 TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
