@@ -24,6 +24,7 @@
 #include <fstream>
 #include <functional>
 #include <iomanip>
+#include <numbers>
 #include <optional>
 #include <sstream>
 #include <vector>
@@ -34,7 +35,9 @@
 #include "core/error.hpp"
 #include "core/stats.hpp"
 #include "daemon/register.hpp"
+#include "drivers/xa_run.hpp"
 #include "registration/refine.hpp"
+#include "registration/tracker.hpp"
 #include "registration/vessel_features.hpp"
 #include "registration/vtk_centerlines.hpp"
 #include "sim/registration_cases.hpp"
@@ -539,12 +542,67 @@ json realPhantomPart(const BenchRegisterOptions& o) {
                    {"fitted_views_mean_mm_isocentre", fitted / static_cast<double>(others.size())},
                    {"held_out_fit", fitMm(evaluateFit(model, views[k], r.record.pose))}});
   }
+  // (d) Every frame of every run through tracking, as the daemon runs it: each frame
+  // refined from the last accepted pose (the joint pose first), depth held to it;
+  // the frames that fail, and why.
+  const drivers::GeTablePosition reference = drivers::readXaRun(paths.front()).ge_table;
+  json tracking = json::array();
+  for (const std::string& path : paths) {
+    const int n = static_cast<int>(drivers::readXaRun(path).frames.size());
+    TrackerParams tp;
+    tp.refine.depth_anchor_pose = joint_pose;
+    Eigen::Matrix4d last = joint_pose;
+    json failures = json::array();
+    int accepted = 0;
+    std::vector<double> mm;
+    for (int k = 0; k < n; ++k) {
+      const std::vector<XaRegistrationView> frame = loadXaViews({path}, k, {}, reference);
+      const RefineResult r = refineViews(model, std::span(&frame[0].view, 1), last, tp.refine);
+      if (r.record.status == RegistrationStatus::Failed) {
+        failures.push_back({{"frame", k}, {"reason", r.record.reason}});
+        continue;
+      }
+      ++accepted;
+      last = r.record.pose;
+      mm.push_back(r.views.empty() ? 0.0 : r.views[0].mean_mm_isocentre);
+    }
+    tracking.push_back({{"file", fs::path(path).filename().string()},
+                        {"frames", n},
+                        {"accepted", accepted},
+                        {"failed_frames", failures},
+                        {"accepted_mean_mm_isocentre_median", mm.empty() ? json(nullptr) : json(median(mm))}});
+  }
+
+  // (e) Each run alone, no pose given, as `carmd register --dicom ONE.dcm` runs it.
+  json alone = json::array();
+  for (const std::string& path : paths) {
+    RegisterOptions one;
+    one.model_path = model_path;
+    one.dicom_paths = {path};
+    const auto t1 = Clock::now();
+    const json r = registerXa(one);
+    const double ms = msSince(t1);
+    const json& pose_rows = r["pose"].is_null() ? r["refused_pose"] : r["pose"];
+    const Eigen::Matrix3d R = poseFromRows(pose_rows).topLeftCorner<3, 3>();
+    const double deg = Eigen::AngleAxisd(joint_pose.topLeftCorner<3, 3>().transpose() * R).angle() * 180.0 / std::numbers::pi;
+    alone.push_back({{"file", fs::path(path).filename().string()},
+                     {"status", r["status"]},
+                     {"reason", r["reason"]},
+                     {"rotation_from_joint_deg", deg},
+                     {"final",
+                      {{"mean_mm_isocentre", r["views"][0]["final"]["mean_mm_isocentre"]},
+                       {"median_mm_isocentre", r["views"][0]["final"]["median_mm_isocentre"]},
+                       {"inlier_fraction", r["views"][0]["final"]["inlier_fraction"]}}},
+                     {"ms", ms}});
+  }
   return {{"skipped", false},
           {"model", model_path},
           {"model_points", model.points.size()},
           {"joint", joint},
           {"single_view", single},
           {"leave_one_out", loo},
+          {"tracking_every_frame", tracking},
+          {"single_view_alone", alone},
           {"ms", msSince(t_total)}};
 }
 
@@ -757,6 +815,21 @@ std::string benchRegisterTable(const json& r) {
       os << " " << num(sv["from_joint"]["drift_from_joint_mm"]) << "/"
          << num(sv["from_perturbed"]["drift_from_joint_mm_median"]);
     os << ")\n";
+    os << "  each run alone, no pose (single-view search):\n";
+    for (const json& a : real["single_view_alone"])
+      os << "    " << std::left << std::setw(9) << a["file"].get<std::string>() << std::right << a["status"].get<std::string>()
+         << ", " << num(a["rotation_from_joint_deg"], 1) << " deg from the joint pose, "
+         << num(a["final"]["mean_mm_isocentre"]) << " (" << num(a["final"]["median_mm_isocentre"]) << ") mm, "
+         << num(a["ms"], 0) << " ms" << (a["reason"].get<std::string>().empty() ? "" : " - " + a["reason"].get<std::string>())
+         << "\n";
+    os << "  tracking on every frame (from the joint pose, each frame from the last accepted):\n";
+    for (const json& t : real["tracking_every_frame"]) {
+      os << "    " << std::left << std::setw(9) << t["file"].get<std::string>() << std::right << t["accepted"] << "/"
+         << t["frames"] << " accepted, median " << num(t["accepted_mean_mm_isocentre_median"]) << " mm";
+      for (const json& f : t["failed_frames"])
+        os << "; frame " << f["frame"] << " failed: " << f["reason"].get<std::string>();
+      os << "\n";
+    }
   }
 
   os << "\ntargets (van de Kraats-style evaluation, the issue's figures):\n";
