@@ -307,6 +307,78 @@ json peerCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& sing
 #endif
 }
 
+// A wash-in run: one C-arm view, contrast arriving over the frames (the front rising
+// from 15 % of the longest path to past the tips), tracked as the daemon tracks: the
+// machine pose (the truth off by a few mm in the detector plane) first, frames with
+// too little vessel signal skipped, each other frame refined from the last accepted
+// pose with the depth held to the machine pose. Lost: after the first accepted
+// frame, the pose shown is more than the success threshold from the truth.
+json washinSequencePart(const BenchRegisterOptions& o, const SimWorld& w) {
+  const int sequences = o.quick ? 1 : 4, frames = o.quick ? 6 : 12;
+  constexpr double kFirstFront = 0.15, kLastFront = 1.2, kMachineErrorMm = 3.0;
+  sim::Rng rng(sim::mixSeed(o.seed, 0x3A5Dull));
+  json runs = json::array();
+  int lost_total = 0, wrong_total = 0, accepted_total = 0, refined_total = 0;
+  std::vector<sim::ConditionFrames> fronts;
+  std::vector<double> front_values;
+  for (int k = 0; k < frames; ++k) {
+    const double front = kFirstFront + (kLastFront - kFirstFront) * k / std::max(1, frames - 1);
+    front_values.push_back(front);
+    fronts.push_back(sim::washinFrames(w.scenario, front));
+  }
+  for (int seq = 0; seq < sequences; ++seq) {
+    const size_t view_index = static_cast<size_t>(seq) % w.views.size();
+    const CarmView& view = w.views[view_index];
+    const sim::Perturbation machine =
+        sim::perturbationWithTargetError(rng, w.targets, kMachineErrorMm, {}, std::array{view.u, view.v});
+    TrackerParams tp;
+    tp.refine.depth_anchor_pose = machine.pose;
+    Eigen::Matrix4d shown = machine.pose;
+    bool any_accepted = false;
+    int lost = 0, wrong = 0;
+    json per_frame = json::array();
+    for (int k = 0; k < frames; ++k) {
+      const GreyImage image = fronts[static_cast<size_t>(k)].expose(view, sim::mixSeed(o.seed, 1000 * seq + k));
+      const RegistrationView rv{view, computeFeatureMaps(image, tp.features)};
+      std::string status = "skipped", reason;
+      if (rv.maps.vessel_fraction >= tp.min_vessel_fraction) {
+        const RefineResult r = refineViews(w.scenario.model, std::span(&rv, 1), shown, tp.refine);
+        ++refined_total;
+        status = toString(r.record.status);
+        reason = r.record.reason;
+        if (r.record.status != RegistrationStatus::Failed) {
+          shown = r.record.pose;
+          any_accepted = true;
+          ++accepted_total;
+          wrong += sim::meanTargetError(w.targets, shown) >= kWrongMm;
+        }
+      }
+      const double shown_mtre = sim::meanTargetError(w.targets, shown);
+      lost += any_accepted && shown_mtre >= kSuccessMm;
+      per_frame.push_back({{"front", front_values[static_cast<size_t>(k)]},
+                           {"vessel_fraction", rv.maps.vessel_fraction},
+                           {"status", status},
+                           {"reason", reason},
+                           {"shown_mtre_mm", shown_mtre}});
+    }
+    lost_total += lost;
+    wrong_total += wrong;
+    runs.push_back({{"view", kViews[view_index].name},
+                    {"machine_mtre_mm", machine.mtre_mm},
+                    {"frames", per_frame},
+                    {"lost_frames", lost},
+                    {"accepted_wrong", wrong},
+                    {"final_mtre_mm", sim::meanTargetError(w.targets, shown)}});
+  }
+  return {{"sequences", runs},
+          {"frames_per_sequence", frames},
+          {"machine_error_mm", kMachineErrorMm},
+          {"refined", refined_total},
+          {"accepted", accepted_total},
+          {"lost_frames", lost_total},
+          {"accepted_wrong", wrong_total}};
+}
+
 json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>& all_warm, std::vector<double>& all_cold,
                    std::ostream* cases_out) {
   const SimWorld w = buildWorld();
@@ -413,7 +485,8 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
            "to an initial mTRE drawn evenly per 2 mm bin; single view: translation in the detector plane (depth is held "
            "by refineSingleView's prior, not observed)"},
           {"conditions", conditions},
-          {"joint_two_view", joint}};
+          {"joint_two_view", joint},
+          {"washin_sequence", washinSequencePart(o, w)}};
 }
 
 // ---------------------------------------------------------------------------------
@@ -645,6 +718,12 @@ json targetsJson(const json& simulated, const json& real, const std::vector<doub
     t.push_back(target(name + ": accepted poses over 5 mm mTRE (wrong poses called good)", c["accepted_wrong"], "<=", 0,
                        "cases"));
   }
+  if (simulated.contains("washin_sequence")) {
+    t.push_back(target("wash-in runs: frames where tracking lost the pose", simulated["washin_sequence"]["lost_frames"],
+                       "<=", 0, "frames"));
+    t.push_back(target("wash-in runs: wrong poses accepted", simulated["washin_sequence"]["accepted_wrong"], "<=", 0,
+                       "frames"));
+  }
   const bool have_real = !real.value("skipped", true);
   const auto realFigure = [&](const std::function<json()>& f) { return have_real ? f() : json(nullptr); };
   t.push_back(target("real phantom: joint 4-view, worst view's mean reprojection at the isocentre", realFigure([&] {
@@ -765,7 +844,24 @@ std::string benchRegisterTable(const json& r) {
   for (const json& c : s["conditions"]) caseRow(os, c["name"].get<std::string>(), c);
   if (!s["joint_two_view"].is_null()) caseRow(os, "joint 2-view", s["joint_two_view"]);
   os << "(joint 2-view: " << (s["joint_two_view"].is_null() ? std::string("-") : s["joint_two_view"]["condition"].get<std::string>())
-     << " frames, refineViews on two views, 3D start translation)\n\n";
+     << " frames, refineViews on two views, 3D start translation)\n";
+  if (s.contains("washin_sequence")) {
+    const json& ws = s["washin_sequence"];
+    os << "wash-in runs (contrast arriving over " << ws["frames_per_sequence"] << " frames, tracked from a machine pose "
+       << num(ws["machine_error_mm"], 0) << " mm off): " << ws["accepted"] << " of " << ws["refined"]
+       << " refinements accepted, " << ws["lost_frames"] << " frames lost, " << ws["accepted_wrong"]
+       << " wrong poses accepted\n";
+    for (const json& run : ws["sequences"]) {
+      os << "  " << std::left << std::setw(14) << run["view"].get<std::string>() << std::right;
+      for (const json& f : run["frames"]) {
+        const std::string st = f["status"].get<std::string>();
+        os << " " << (st == "skipped" ? "-" : st == "failed" ? "x" : st == "weak" ? "w" : "o");
+      }
+      os << "   final mTRE " << num(run["final_mtre_mm"]) << " mm\n";
+    }
+    os << "  (per frame: - skipped, too little vessel signal; x failed; w weak; o ok)\n";
+  }
+  os << "\n";
 
   os << "success / median final mTRE (mm) per initial-mTRE bin:\n" << std::left << std::setw(12) << "bin (mm)";
   for (const json& b : s["conditions"][0]["bins"])

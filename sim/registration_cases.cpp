@@ -147,10 +147,16 @@ ConditionFrames distractorVariant(const Scenario& scenario, Rng& rng, const Cond
 }
 
 ConditionFrames washinVariant(const Scenario& scenario, Rng& rng, const ConditionParams& p) {
+  return washinFrames(scenario, rng.uniform(p.washin_front_min, p.washin_front_max), p);
+}
+
+}  // namespace
+
+ConditionFrames washinFrames(const Scenario& scenario, double front_fraction, const ConditionParams& p) {
   const VesselPhantom& phantom = scenario.phantom;
   const std::vector<double> s = pathLengths(phantom);
   const double longest = *std::max_element(s.begin(), s.end());
-  const double front = rng.uniform(p.washin_front_min, p.washin_front_max) * longest;
+  const double front = front_fraction * longest;
   // (path length reached, contrast): full up to the front, then fading out.
   const std::array<std::pair<double, double>, 3> bands = {
       {{front, 1.0}, {front + 0.5 * p.washin_ramp_mm, 0.5}, {front + p.washin_ramp_mm, 0.2}}};
@@ -170,9 +176,13 @@ ConditionFrames washinVariant(const Scenario& scenario, Rng& rng, const Conditio
       maxCombine(volume, band, static_cast<float>(contrast));
     }
   }
+  f.condition = FrameCondition::Washin;
+  f.noisy = true;
   f.fluoro = std::make_unique<FluoroSimulator>(std::move(volume), scenario.fluoro->params());
   return f;
 }
+
+namespace {
 
 Eigen::Matrix4d rigid(const Eigen::Matrix3d& R, const Vector3d& centre, const Vector3d& shift) {
   Eigen::Matrix4d T = Eigen::Matrix4d::Identity();

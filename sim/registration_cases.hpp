@@ -73,6 +73,11 @@ struct ConditionFrames {
   double unfilledSegmentFraction(const VesselModel& model) const;
 };
 
+// Wash-in frames with the contrast front at `front_fraction` of the longest
+// root-to-tip path (0: nothing filled yet, >= 1 plus the ramp: the whole tree): a
+// run's frames as contrast arrives are these at a rising front.
+ConditionFrames washinFrames(const Scenario& scenario, double front_fraction, const ConditionParams& params = {});
+
 // A variant of `condition`; `seed` picks the branches, the catheter curve or the front.
 ConditionFrames makeConditionFrames(const Scenario& scenario, FrameCondition condition, std::uint64_t seed,
                                     const ConditionParams& params = {});
