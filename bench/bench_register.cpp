@@ -119,6 +119,7 @@ struct CaseResult {
   RegistrationStatus status = RegistrationStatus::Failed;
   std::string reason;
   std::vector<ViewFit> fits;
+  std::optional<double> reached_mtre;  // of the pose the solver reached, before the gate's verdict
 };
 
 struct SimWorld {
@@ -175,6 +176,7 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
       c.status = r.record.status;
       c.reason = r.record.reason;
       c.fits = r.views;
+      if (r.reached_pose) c.reached_mtre = sim::meanTargetError(w.targets, *r.reached_pose);
     } else {
       std::vector<RegistrationView> views;
       for (const SimFrame& f : frames) views.push_back(f.view);
@@ -185,6 +187,7 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
       c.status = r.record.status;
       c.reason = r.record.reason;
       c.fits = r.views;
+      if (r.reached_pose) c.reached_mtre = sim::meanTargetError(w.targets, *r.reached_pose);
     }
     c.final_mtre = sim::meanTargetError(w.targets, pose);
     out.push_back(c);
@@ -431,7 +434,9 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
                           {"coverage", v.coverage}, {"mean_inlier_px", v.mean_inlier_px},
                           {"points_in_field", v.points_in_field}});
         out << json{{"condition", sim::toString(condition)}, {"initial_mtre_mm", c.initial_mtre},
-                    {"final_mtre_mm", c.final_mtre}, {"rotation_deg", c.rotation_deg},
+                    {"final_mtre_mm", c.final_mtre},
+                    {"reached_mtre_mm", c.reached_mtre ? json(*c.reached_mtre) : json(nullptr)},
+                    {"rotation_deg", c.rotation_deg},
                     {"translation_mm", c.translation_mm}, {"status", toString(c.status)}, {"reason", c.reason},
                     {"fits", fits}}.dump()
             << "\n";

@@ -279,10 +279,7 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   // truncation) plus the part of the vessels near it the model leaves unexplained.
   const auto fitScore = [&](const RefineResult& r) {
     double unexplained = 0.0;
-    for (const ViewFit& f : r.views) {
-      const double chance = f.chance_local_coverage;
-      unexplained += 1.0 - (chance < 1.0 ? (f.local_coverage - chance) / (1.0 - chance) : 0.0);
-    }
+    for (const ViewFit& f : r.views) unexplained += 1.0 - coverageGain(f);
     unexplained /= static_cast<double>(std::max<size_t>(1, r.views.size()));
     return truncatedScore(posedPoints(pts, r.record.pose), views, 0, search.truncate_px) / search.truncate_px +
            unexplained;

@@ -401,8 +401,7 @@ std::string imageSideProblem(const ViewFit& fit, const RefineParams& params, con
     return label + "frame cannot confirm a pose: its centreline is mostly noise (a random pose has " +
            pct(fit.chance_inlier_fraction) + " inliers)";
   const double chance = fit.chance_local_coverage;
-  const double gain = chance < 1.0 ? (fit.local_coverage - chance) / (1.0 - chance) : 0.0;
-  if (!(gain >= params.min_local_coverage))
+  if (!(coverageGain(fit) >= params.min_local_coverage))
     return label + "the model does not explain the vessels near it: " + pct(fit.local_coverage) +
            " of them within " + std::to_string(std::lround(params.coverage_px)) + " px (a random pose: " + pct(chance) +
            ")";
@@ -444,14 +443,25 @@ RegistrationRecord judge(const std::vector<ViewFit>& fits, const Eigen::Matrix4d
   std::ostringstream os;
   os << std::lround(100 * inlier_fraction) << " % inliers, mean " << mean_inlier_px << " px";
   std::string refused;
-  if (inlier_fraction < params.weak_inlier_fraction) refused = "too few inliers: " + os.str();
   for (size_t i = 0; i < fits.size() && refused.empty(); ++i)
     refused = imageSideProblem(fits[i], params, viewLabel(i, fits.size()));
+  const bool partial = inlier_fraction < params.weak_inlier_fraction &&
+                       inlier_fraction >= params.partial_inlier_fraction &&
+                       std::all_of(fits.begin(), fits.end(), [&](const ViewFit& f) {
+                         return coverageGain(f) >= params.partial_min_coverage;
+                       });
+  if (refused.empty() && inlier_fraction < params.weak_inlier_fraction && !partial)
+    refused = "too few inliers: " + os.str();
   if (!refused.empty()) return failedRecord(pose, refused);
 
   RegistrationRecord rec;
   rec.pose = pose;
   rec.residual_px = mean_inlier_px;
+  if (partial) {
+    rec.status = RegistrationStatus::Weak;
+    rec.reason = "partial fill: " + os.str() + "; the vessels seen near the model are explained";
+    return rec;
+  }
   const bool good = inlier_fraction >= params.ok_inlier_fraction && mean_inlier_px <= params.ok_mean_inlier_px;
   if (good && converged) {
     rec.status = RegistrationStatus::Ok;
@@ -463,6 +473,11 @@ RegistrationRecord judge(const std::vector<ViewFit>& fits, const Eigen::Matrix4d
 }
 
 }  // namespace
+
+double coverageGain(const ViewFit& fit) {
+  const double chance = fit.chance_local_coverage;
+  return chance < 1.0 ? (fit.local_coverage - chance) / (1.0 - chance) : 0.0;
+}
 
 RefineResult refineViews(const VesselModel& model, std::span<const RegistrationView> views,
                          const Eigen::Matrix4d& initial_pose, const RefineParams& params) {
@@ -543,6 +558,7 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
     result.views.push_back(fit);
   }
   result.record = judge(result.views, pose, last.converged, params);
+  result.reached_pose = pose;
   if (result.record.status == RegistrationStatus::Failed) result.record.pose = initial_pose;
   return result;
 }

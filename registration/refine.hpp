@@ -61,6 +61,13 @@ struct RefineParams {
   // A frame whose centreline is so dense that a random pose has this fraction of
   // inliers cannot confirm any pose (e.g. the first, noisy frame of a run).
   double max_chance_inlier_fraction = 0.3;
+  // Partial fill (contrast washing in, segments not yet filled): fewer model points
+  // than weak_inlier_fraction on vessels, but the vessels the frame shows near the
+  // model explained almost entirely (chance-corrected coverage >= partial_min_coverage
+  // in every view): Weak, "partial fill", not Failed. On simulated wash-in and
+  // missing-segment frames these poses were all within 5 mm mTRE, most within 2 mm.
+  double partial_inlier_fraction = 0.3;
+  double partial_min_coverage = 0.95;
   double ok_inlier_fraction = 0.6;   // real centerline models are rarely all visible
   double ok_mean_inlier_px = 1.0;
   double weak_inlier_fraction = 0.4;
@@ -91,12 +98,19 @@ struct ViewFit {
   int centreline_px = 0;
 };
 
+// The image side above chance: the local coverage chance-corrected, 0 at what a
+// random pose gets, 1 when the model explains every strong vessel pixel near it.
+double coverageGain(const ViewFit& fit);
+
 struct RefineResult {
   RegistrationRecord record;   // pose, status, reason, residual_px (pooled mean_inlier_px)
   std::vector<ViewFit> views;  // at the returned pose, one per view
   int iterations = 0;          // Ceres iterations over all levels
   double cost = 0.0;           // final robust cost of the finest level
   bool depth_prior = false;    // whether the views needed the depth prior
+  // Where the solver ended, whatever the verdict (record.pose keeps the start when
+  // Failed); for studying the gate, never for drawing.
+  std::optional<Eigen::Matrix4d> reached_pose;
 };
 
 // Refines initial_pose (model -> patient, LPS) against every view at once: one

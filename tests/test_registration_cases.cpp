@@ -15,6 +15,7 @@
 #include "bench/bench_register.hpp"
 #include "daemon/register.hpp"
 #include "registration/refine.hpp"
+#include "registration/vessel_features.hpp"
 #include "registration/vtk_centerlines.hpp"
 #include "sim/registration_cases.hpp"
 #include "sim/scenario.hpp"
@@ -341,6 +342,37 @@ TEST(BenchRegister, QuickRunRecoversSmallStartsOnCleanFrames) {
   // Starts within 4 mm mTRE on noise-free frames: every one must come back within 2 mm.
   for (int b = 0; b < 2; ++b) EXPECT_EQ(clean["bins"][b]["success_rate"].get<double>(), 1.0) << "bin " << b;
   EXPECT_LT(clean["successes"]["median_final_mtre_mm"].get<double>(), 1.0);
+}
+
+// Contrast washing in: poses 6 mm off (in the detector plane, what the image does
+// see) are refused at every front; the true pose is accepted once the tree is
+// mostly filled (as partial fill where much of the model still has no contrast).
+// Measured when written: the truth has 15 % / 22 % inliers at fronts 0.35 / 0.5 and
+// is refused there (the last accepted or the machine pose stays); at 0.55 and 0.6
+// (31 %, 37 %) it is accepted as partial fill; from 0.65 on as weak or ok.
+TEST(RegistrationGate, PartialFillIsToldFromAWrongPose) {
+  const sim::Scenario scenario = sim::buildScenario(sim::ScenarioParams{}, Eigen::Vector3d::Zero());
+  const CarmView view = makeCarmView(Angulation{30, 15, 1000, 750}, Detector::centered(512, 512, 0.3));
+  const std::vector<Eigen::Vector3d> targets = sim::targetPoints(scenario.model, 30.0);
+  sim::Rng rng(7);
+  int partial = 0;
+  for (const double front : {0.35, 0.5, 0.55, 0.6, 0.65, 0.8, 0.95}) {
+    const sim::ConditionFrames frames = sim::washinFrames(scenario, front);
+    const RegistrationView rv{view, computeFeatureMaps(frames.expose(view, 1))};
+    const RefineResult truth = assessPose(scenario.model, std::span(&rv, 1), Eigen::Matrix4d::Identity());
+    if (front >= 0.55) {
+      EXPECT_NE(truth.record.status, RegistrationStatus::Failed) << "front " << front << ": " << truth.record.reason;
+    }
+    partial += truth.record.reason.starts_with("partial fill");
+    std::cout << "[ partial ] front " << front << ": " << toString(truth.record.status) << " " << truth.record.reason << "\n";
+    for (int k = 0; k < 6; ++k) {
+      const sim::Perturbation off = sim::perturbationWithTargetError(rng, targets, 6.0, {}, std::array{view.u, view.v});
+      const RefineResult wrong = assessPose(scenario.model, std::span(&rv, 1), off.pose);
+      EXPECT_EQ(wrong.record.status, RegistrationStatus::Failed)
+          << "front " << front << ": a pose " << off.mtre_mm << " mm off accepted (" << wrong.record.reason << ")";
+    }
+  }
+  EXPECT_GE(partial, 1) << "no front exercised the partial-fill verdict";
 }
 
 TEST(BenchRegister, MissingDataDirectoryIsSkippedWithAReason) {
