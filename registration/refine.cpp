@@ -22,37 +22,23 @@ namespace {
 using Grid = ceres::Grid2D<double, 1>;
 using Interpolator = ceres::BiCubicInterpolator<Grid>;
 
-constexpr int kPadPx = 32;  // level px of padding on every side of a distance map
-
-// One pyramid level's distance map on a padded grid. Outside the image the value
-// keeps growing (border value + slope * distance beyond the border), so a point
-// that leaves the image is pulled back instead of seeing a flat zero gradient.
+// One pyramid level's padded distance map (FeatureMaps::padded, built once per
+// frame), interpolated bicubically; it references the frame's data.
 struct PaddedMap {
-  PaddedMap(const cv::Mat& distance, double level_scale, double slope)
-      : rows(distance.rows), cols(distance.cols), scale(level_scale), pad_slope(slope) {
-    const int pr = rows + 2 * kPadPx, pc = cols + 2 * kPadPx;
-    data.resize(static_cast<size_t>(pr) * pc);
-    for (int r = 0; r < pr; ++r) {
-      const int ir = std::clamp(r - kPadPx, 0, rows - 1);
-      const double dr = r - kPadPx - ir;
-      const double* src = distance.ptr<double>(ir);
-      for (int c = 0; c < pc; ++c) {
-        const int ic = std::clamp(c - kPadPx, 0, cols - 1);
-        const double dc = c - kPadPx - ic;
-        const double beyond = (dr == 0.0 && dc == 0.0) ? 0.0 : std::hypot(dr, dc);  // hypot is slow: pad only
-        data[static_cast<size_t>(r) * pc + c] = src[ic] + slope * beyond;
-      }
-    }
-    grid = std::make_unique<Grid>(data.data(), 0, pr, 0, pc);
-    interpolator = std::make_unique<Interpolator>(*grid);
-  }
-  PaddedMap(const PaddedMap&) = delete;  // grid and interpolator point into data
+  PaddedMap(const FeatureMaps& maps, size_t level)
+      : rows(maps.distance[level].rows),
+        cols(maps.distance[level].cols),
+        pad(maps.pad_px),
+        scale(maps.scale[level]),
+        pad_slope(maps.pad_slope),
+        grid(std::make_unique<Grid>(maps.padded[level].ptr<double>(), 0, rows + 2 * pad, 0, cols + 2 * pad)),
+        interpolator(std::make_unique<Interpolator>(*grid)) {}
+  PaddedMap(const PaddedMap&) = delete;  // the grid points into the frame's maps
   PaddedMap& operator=(const PaddedMap&) = delete;
 
-  int rows, cols;
+  int rows, cols, pad;
   double scale;      // level px per full-res px
   double pad_slope;  // also applied beyond the padded grid, where the grid clamps
-  std::vector<double> data;
   std::unique_ptr<Grid> grid;
   std::unique_ptr<Interpolator> interpolator;
 
@@ -60,11 +46,11 @@ struct PaddedMap {
   template <typename T>
   T evaluate(const T& col, const T& row) const {
     // Pixel centres: full-res x maps to (x + 0.5) * scale - 0.5 at this level.
-    T gc = (col + 0.5) * scale - 0.5 + double(kPadPx);
-    T gr = (row + 0.5) * scale - 0.5 + double(kPadPx);
+    T gc = (col + 0.5) * scale - 0.5 + double(pad);
+    T gr = (row + 0.5) * scale - 0.5 + double(pad);
     T beyond(0.0);
-    clampInto(gc, double(cols + 2 * kPadPx - 1), beyond);
-    clampInto(gr, double(rows + 2 * kPadPx - 1), beyond);
+    clampInto(gc, double(cols + 2 * pad - 1), beyond);
+    clampInto(gr, double(rows + 2 * pad - 1), beyond);
     T d;
     interpolator->Evaluate(gr, gc, &d);
     return d + pad_slope * beyond;
@@ -201,7 +187,8 @@ std::string inputProblem(const VesselModel& model, std::span<const RegistrationV
     const std::string label = viewLabel(i, views.size());
     if (!view.P.allFinite()) return label + "NaN input: view geometry not finite";
     if (maps.distance.empty() || maps.vessel_fraction < params.min_vessel_fraction) return label + "no vessels in frame";
-    if (maps.distance.size() != maps.scale.size() || maps.distance[0].cols != view.detector.width ||
+    if (maps.distance.size() != maps.scale.size() || maps.padded.size() != maps.distance.size() ||
+        maps.distance[0].cols != view.detector.width ||
         maps.distance[0].rows != view.detector.height || maps.distance[0].type() != CV_64F)
       return label + "feature maps do not match the detector";
     if (maps.distance.size() != views[0].maps.distance.size()) return label + "pyramid depth differs from view 1";
@@ -421,10 +408,9 @@ Eigen::Matrix4d composePose(const Eigen::Matrix4d& initial, const Eigen::Vector3
 
 using LevelMaps = std::vector<std::unique_ptr<PaddedMap>>;
 
-LevelMaps paddedLevels(const FeatureMaps& maps, double pad_slope, size_t count) {
+LevelMaps paddedLevels(const FeatureMaps& maps, size_t count) {
   LevelMaps levels;
-  for (size_t l = 0; l < count; ++l)
-    levels.push_back(std::make_unique<PaddedMap>(maps.distance[l], maps.scale[l], pad_slope));
+  for (size_t l = 0; l < count; ++l) levels.push_back(std::make_unique<PaddedMap>(maps, l));
   return levels;
 }
 
@@ -491,7 +477,7 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
 
   const size_t level_count = views[0].maps.distance.size();
   std::vector<LevelMaps> levels;
-  for (const RegistrationView& v : views) levels.push_back(paddedLevels(v.maps, params.pad_slope, level_count));
+  for (const RegistrationView& v : views) levels.push_back(paddedLevels(v.maps, level_count));
   const std::optional<Eigen::Vector3d> depth_axis = poorlyObservedDepth(views, params.parallel_views_deg);
   double depth_offset_mm = 0.0;
   if (depth_axis && params.depth_anchor_pose && params.depth_anchor_pose->allFinite()) {
@@ -582,7 +568,8 @@ ViewFit evaluateFit(const VesselModel& model, const RegistrationView& rv, const 
                     const RefineParams& params) {
   if (model.points.empty() || rv.maps.distance.empty() || !pose.allFinite() || !rv.view.P.allFinite()) return {};
   const std::vector<Eigen::Vector3d> pts = posedSample(model, pose, params.max_points);
-  const PaddedMap full(rv.maps.distance[0], rv.maps.scale[0], params.pad_slope);
+  if (rv.maps.padded.size() != rv.maps.distance.size()) return {};
+  const PaddedMap full(rv.maps, 0);
   const double zero[3] = {0, 0, 0};
   ViewFit fit = fitOf(pointsInField(pts, Eigen::Vector3d::Zero(), rv, zero, zero), Eigen::Vector3d::Zero(), rv.view,
                       full, zero, zero, params.inlier_px);

@@ -47,7 +47,6 @@ struct RefineParams {
   // without it, the depth of the start pose.
   std::optional<Eigen::Matrix4d> depth_anchor_pose;
   double parallel_views_deg = 10.0;
-  double pad_slope = 1.0;            // distance growth per px outside the image (level px / level px)
   // Quality, on the full-res maps at the final pose (pooled over the views).
   double inlier_px = 2.0;            // a point within this distance of a centreline is an inlier
   // The image side, what tells a fit to the vessels from a fit to noise ridges: the

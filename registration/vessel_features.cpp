@@ -154,6 +154,25 @@ cv::Mat centreline(const Vesselness& ves, const cv::Mat& inside, float threshold
   return mask;
 }
 
+// A level padded on every side; the distance keeps growing outside the image.
+cv::Mat paddedLevel(const cv::Mat& distance, int pad, double slope) {
+  const int rows = distance.rows, cols = distance.cols;
+  cv::Mat out(rows + 2 * pad, cols + 2 * pad, CV_64F);
+  for (int r = 0; r < out.rows; ++r) {
+    const int ir = std::clamp(r - pad, 0, rows - 1);
+    const double dr = r - pad - ir;
+    const double* src = distance.ptr<double>(ir);
+    double* dst = out.ptr<double>(r);
+    for (int c = 0; c < out.cols; ++c) {
+      const int ic = std::clamp(c - pad, 0, cols - 1);
+      const double dc = c - pad - ic;
+      const double beyond = (dr == 0.0 && dc == 0.0) ? 0.0 : std::hypot(dr, dc);  // hypot is slow: pad only
+      dst[c] = src[ic] + slope * beyond;
+    }
+  }
+  return out;
+}
+
 // Level 0 from the mask; coarser levels by area averaging (a smooth, wider basin),
 // their values rescaled to level px.
 void buildPyramid(const cv::Mat& mask, int levels, FeatureMaps& maps) {
@@ -198,7 +217,12 @@ FeatureMaps computeFeatureMaps(const GreyImage& frame, const FeatureParams& para
   dropShortFragments(maps.vessel_mask, params.min_centreline_px, params.strong_centreline_px, maps.strong_centreline);
   maps.field_samples = gridInside(inside, params.field_sample_step_px);
   maps.vessel_fraction = static_cast<double>(cv::countNonZero(maps.vessel_mask)) / shutter_pixels;
-  if (maps.vessel_fraction > 0.0) buildPyramid(maps.vessel_mask, std::max(1, params.levels), maps);
+  if (maps.vessel_fraction > 0.0) {
+    buildPyramid(maps.vessel_mask, std::max(1, params.levels), maps);
+    maps.pad_px = std::max(0, params.pad_px);
+    maps.pad_slope = params.pad_slope;
+    for (const cv::Mat& level : maps.distance) maps.padded.push_back(paddedLevel(level, maps.pad_px, maps.pad_slope));
+  }
   return maps;
 }
 

@@ -22,6 +22,11 @@ struct FeatureParams {
   double collimator_fraction = 0.45;
   int min_centreline_px = 4;       // shorter 8-connected centreline fragments are noise
   int levels = 3;                  // pyramid levels, each half the previous
+  // Each level is also kept padded for the solver's interpolation: pad_px level px
+  // on every side whose distance keeps growing (border value + pad_slope * the way
+  // beyond the border), so a point that leaves the image is pulled back.
+  int pad_px = 32;
+  double pad_slope = 1.0;
   // Centreline fragments at least this long are "strong": vessels, not noise ridges.
   // What the projected model must explain (the image side of the quality check).
   int strong_centreline_px = 20;
@@ -31,6 +36,9 @@ struct FeatureParams {
 struct FeatureMaps {
   std::vector<cv::Mat> distance;  // per level, CV_64F: px (at that level) to the nearest centreline pixel
   std::vector<double> scale;      // level px per full-res px: 1, 0.5, 0.25...
+  std::vector<cv::Mat> padded;    // per level, CV_64F: distance with pad_px on every side (continuous)
+  int pad_px = 0;
+  double pad_slope = 1.0;         // also applies beyond the padded grid
   cv::Mat vessel_mask;            // CV_8U full-res centreline mask (255 = centreline)
   cv::Mat field_mask;             // CV_8U full-res, 255 where vessels can be detected (eroded shutter)
   double vessel_fraction = 0.0;   // centreline pixels / pixels inside the shutter
