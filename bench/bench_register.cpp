@@ -150,8 +150,8 @@ SimFrame exposeFrame(const sim::ConditionFrames& source, const SimWorld& w, size
 }
 
 // Case i: initial-mTRE bin i % kBins (uniform inside it), frame set (i / kBins) % sets.
-// A set of one frame is the tracking path (refineSingleView, translation in the
-// detector plane); a larger set is refined jointly (refineViews, 3D translation).
+// A set of one frame is the tracking path (one view, translation in the detector
+// plane); a larger set is refined jointly (3D translation).
 std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& frame_sets, int cases,
                                  std::uint64_t seed) {
   sim::Rng rng(seed);
@@ -167,28 +167,16 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
     c.rotation_deg = start.rotation_deg;
     c.translation_mm = start.translation_mm;
     for (const SimFrame& f : frames) c.features_ms += f.features_ms;
-    Eigen::Matrix4d pose;
-    const auto t0 = Clock::now();
-    if (frames.size() == 1) {
-      const RefineResult r = refineViews(w.scenario.model, std::span(&frames[0].view, 1), start.pose);
-      c.refine_ms = msSince(t0);
-      pose = r.record.pose;
-      c.status = r.record.status;
-      c.reason = r.record.reason;
-      c.fits = r.views;
-      if (r.reached_pose) c.reached_mtre = sim::meanTargetError(w.targets, *r.reached_pose);
-    } else {
-      std::vector<RegistrationView> views;
-      for (const SimFrame& f : frames) views.push_back(f.view);
-      const auto t1 = Clock::now();  // the copies above are not the refinement
-      const RefineResult r = refineViews(w.scenario.model, views, start.pose);
-      c.refine_ms = msSince(t1);
-      pose = r.record.pose;
-      c.status = r.record.status;
-      c.reason = r.record.reason;
-      c.fits = r.views;
-      if (r.reached_pose) c.reached_mtre = sim::meanTargetError(w.targets, *r.reached_pose);
-    }
+    std::vector<RegistrationView> views;
+    for (const SimFrame& f : frames) views.push_back(f.view);
+    const auto t0 = Clock::now();  // the copies above are not the refinement
+    const RefineResult r = refineViews(w.scenario.model, views, start.pose);
+    c.refine_ms = msSince(t0);
+    const Eigen::Matrix4d& pose = r.record.pose;
+    c.status = r.record.status;
+    c.reason = r.record.reason;
+    c.fits = r.views;
+    if (r.reached_pose) c.reached_mtre = sim::meanTargetError(w.targets, *r.reached_pose);
     c.final_mtre = sim::meanTargetError(w.targets, pose);
     out.push_back(c);
   }
@@ -310,6 +298,32 @@ json peerCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& sing
 #endif
 }
 
+// Frames through RegistrationTracker, one at a time, as the daemon tracks them
+// (features, the skip rule, refinement from the last accepted pose, the drift
+// check). Per frame: "skipped" or the attempt's status, its reason, the pose shown.
+struct TrackedFrame {
+  std::string status, reason;
+  Eigen::Matrix4d shown;
+  std::optional<double> residual_px;  // of an accepted attempt: mean inlier distance
+};
+
+std::vector<TrackedFrame> trackFrames(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
+                                      const std::vector<std::pair<GreyImage, CarmView>>& frames) {
+  RegistrationTracker tracker(model, machine_pose);
+  std::vector<TrackedFrame> out;
+  for (size_t k = 0; k < frames.size(); ++k) {
+    const TimeNs t = static_cast<TimeNs>(k + 1);  // the machine record carries 0
+    tracker.submit(Frame{frames[k].first, t, k, false}, frames[k].second);
+    // A frame takes tens of ms; the limit only keeps a hung worker from hanging the bench.
+    const std::optional<TrackedRegistration> r = tracker.waitFor(t, std::chrono::minutes(2));
+    if (!r) throw RuntimeFailure("bench register: the tracker did not answer frame " + std::to_string(k));
+    const bool refined = r->last_attempt.t_frame_ns == t;
+    out.push_back({refined ? toString(r->last_attempt.status) : "skipped", refined ? r->last_attempt.reason : "",
+                   r->shown.pose, refined ? r->last_attempt.residual_px : std::nullopt});
+  }
+  return out;
+}
+
 // A wash-in run: one C-arm view, contrast arriving over the frames (the front rising
 // from 15 % of the longest path to past the tips), tracked as the daemon tracks: the
 // machine pose (the truth off by a few mm in the detector plane) first, frames with
@@ -334,35 +348,25 @@ json washinSequencePart(const BenchRegisterOptions& o, const SimWorld& w) {
     const CarmView& view = w.views[view_index];
     const sim::Perturbation machine =
         sim::perturbationWithTargetError(rng, w.targets, kMachineErrorMm, {}, std::array{view.u, view.v});
-    TrackerParams tp;
-    tp.refine.depth_anchor_pose = machine.pose;
-    Eigen::Matrix4d shown = machine.pose;
+    std::vector<std::pair<GreyImage, CarmView>> run_frames;
+    for (int k = 0; k < frames; ++k)
+      run_frames.emplace_back(fronts[static_cast<size_t>(k)].expose(view, sim::mixSeed(o.seed, 1000 * seq + k)), view);
+    const std::vector<TrackedFrame> tracked = trackFrames(w.scenario.model, machine.pose, run_frames);
     bool any_accepted = false;
     int lost = 0, wrong = 0;
     json per_frame = json::array();
-    for (int k = 0; k < frames; ++k) {
-      const GreyImage image = fronts[static_cast<size_t>(k)].expose(view, sim::mixSeed(o.seed, 1000 * seq + k));
-      const RegistrationView rv{view, computeFeatureMaps(image, tp.features)};
-      std::string status = "skipped", reason;
-      if (rv.maps.vessel_fraction >= tp.min_vessel_fraction) {
-        const RefineResult r = refineViews(w.scenario.model, std::span(&rv, 1), shown, tp.refine);
-        ++refined_total;
-        status = toString(r.record.status);
-        reason = r.record.reason;
-        if (r.record.status != RegistrationStatus::Failed) {
-          shown = r.record.pose;
-          any_accepted = true;
-          ++accepted_total;
-          wrong += sim::meanTargetError(w.targets, shown) >= kWrongMm;
-        }
+    for (size_t k = 0; k < tracked.size(); ++k) {
+      const TrackedFrame& f = tracked[k];
+      const double shown_mtre = sim::meanTargetError(w.targets, f.shown);
+      if (f.status != "skipped") ++refined_total;
+      if (f.status == "ok" || f.status == "weak") {
+        any_accepted = true;
+        ++accepted_total;
+        wrong += shown_mtre >= kWrongMm;
       }
-      const double shown_mtre = sim::meanTargetError(w.targets, shown);
       lost += any_accepted && shown_mtre >= kSuccessMm;
-      per_frame.push_back({{"front", front_values[static_cast<size_t>(k)]},
-                           {"vessel_fraction", rv.maps.vessel_fraction},
-                           {"status", status},
-                           {"reason", reason},
-                           {"shown_mtre_mm", shown_mtre}});
+      per_frame.push_back(
+          {{"front", front_values[k]}, {"status", f.status}, {"reason", f.reason}, {"shown_mtre_mm", shown_mtre}});
     }
     lost_total += lost;
     wrong_total += wrong;
@@ -371,7 +375,7 @@ json washinSequencePart(const BenchRegisterOptions& o, const SimWorld& w) {
                     {"frames", per_frame},
                     {"lost_frames", lost},
                     {"accepted_wrong", wrong},
-                    {"final_mtre_mm", sim::meanTargetError(w.targets, shown)}});
+                    {"final_mtre_mm", sim::meanTargetError(w.targets, tracked.back().shown)}});
   }
   return {{"sequences", runs},
           {"frames_per_sequence", frames},
@@ -620,35 +624,38 @@ json realPhantomPart(const BenchRegisterOptions& o) {
                    {"fitted_views_mean_mm_isocentre", fitted / static_cast<double>(others.size())},
                    {"held_out_fit", fitMm(evaluateFit(model, views[k], r.record.pose))}});
   }
-  // (d) Every frame of every run through tracking, as the daemon runs it: each frame
-  // refined from the last accepted pose (the joint pose first), depth held to it;
+  // (d) Every frame of every run through the daemon's tracker, from the joint pose
+  // (each frame refined from the last accepted one, depth held to the joint pose's);
   // the frames that fail, and why.
   const drivers::GeTablePosition reference = drivers::readXaRun(paths.front()).ge_table;
   json tracking = json::array();
   for (const std::string& path : paths) {
-    const int n = static_cast<int>(drivers::readXaRun(path).frames.size());
-    TrackerParams tp;
-    tp.refine.depth_anchor_pose = joint_pose;
-    Eigen::Matrix4d last = joint_pose;
+    drivers::XaRun run = drivers::readXaRun(path);
+    const Eigen::Vector3d table = drivers::geTableDisplacementLps(run.ge_table, reference);
+    std::vector<std::pair<GreyImage, CarmView>> run_frames;
+    for (size_t k = 0; k < run.frames.size(); ++k) {
+      Angulation a = run.angulation[k];
+      a.table_mm = table;
+      run_frames.emplace_back(std::move(run.frames[k]), makeCarmView(a, run.detector));
+    }
+    const std::vector<TrackedFrame> tracked = trackFrames(model, joint_pose, run_frames);
     json failures = json::array();
     int accepted = 0;
     std::vector<double> mm;
-    for (int k = 0; k < n; ++k) {
-      const std::vector<XaRegistrationView> frame = loadXaViews({path}, k, {}, reference);
-      const RefineResult r = refineViews(model, std::span(&frame[0].view, 1), last, tp.refine);
-      if (r.record.status == RegistrationStatus::Failed) {
-        failures.push_back({{"frame", k}, {"reason", r.record.reason}});
+    for (size_t k = 0; k < tracked.size(); ++k) {
+      if (tracked[k].status != "ok" && tracked[k].status != "weak") {
+        failures.push_back({{"frame", k}, {"status", tracked[k].status}, {"reason", tracked[k].reason}});
         continue;
       }
       ++accepted;
-      last = r.record.pose;
-      mm.push_back(r.views.empty() ? 0.0 : r.views[0].mean_mm_isocentre);
+      const CarmView& v = run_frames[k].second;
+      mm.push_back(tracked[k].residual_px.value_or(0.0) * v.detector.spacing_col_mm / v.magnification());
     }
     tracking.push_back({{"file", fs::path(path).filename().string()},
-                        {"frames", n},
+                        {"frames", tracked.size()},
                         {"accepted", accepted},
                         {"failed_frames", failures},
-                        {"accepted_mean_mm_isocentre_median", mm.empty() ? json(nullptr) : json(median(mm))}});
+                        {"accepted_mean_inlier_mm_isocentre_median", mm.empty() ? json(nullptr) : json(median(mm))}});
   }
 
   // (e) Each run alone, no pose given, as `carmd register --dicom ONE.dcm` runs it.
@@ -923,10 +930,11 @@ std::string benchRegisterTable(const json& r) {
          << num(a["final"]["mean_mm_isocentre"]) << " (" << num(a["final"]["median_mm_isocentre"]) << ") mm, "
          << num(a["ms"], 0) << " ms" << (a["reason"].get<std::string>().empty() ? "" : " - " + a["reason"].get<std::string>())
          << "\n";
-    os << "  tracking on every frame (from the joint pose, each frame from the last accepted):\n";
+    os << "  every frame through the daemon's tracker (from the joint pose), mm at the isocentre:\n";
     for (const json& t : real["tracking_every_frame"]) {
       os << "    " << std::left << std::setw(9) << t["file"].get<std::string>() << std::right << t["accepted"] << "/"
-         << t["frames"] << " accepted, median " << num(t["accepted_mean_mm_isocentre_median"]) << " mm";
+         << t["frames"] << " accepted, median mean inlier distance "
+         << num(t["accepted_mean_inlier_mm_isocentre_median"]) << " mm";
       for (const json& f : t["failed_frames"])
         os << "; frame " << f["frame"] << " failed: " << f["reason"].get<std::string>();
       os << "\n";

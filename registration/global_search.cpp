@@ -205,6 +205,12 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     double score;
     Eigen::Matrix3d R;
     Eigen::Vector3d t;  // model -> patient translation
+    Eigen::Matrix4d pose() const {
+      Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+      T.topLeftCorner<3, 3>() = R;
+      T.topRightCorner<3, 1>() = t;
+      return T;
+    }
   };
   std::vector<Scored> scored;
   const std::optional<InPlaneChamfer> chamfer =
@@ -229,22 +235,22 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   // table move shifts it (IM8 alone needs ~30 mm of freedom).
   RefineParams base = refine;
   if (!refine.depth_anchor_pose) base.depth_sigma_mm = std::max(refine.depth_sigma_mm, search.free_depth_sigma_mm);
+  // Candidates are refined without the quality gate: a wrong orientation is told
+  // apart by its score, not refused early.
+  RefineParams ungated = base;
+  ungated.weak_inlier_fraction = 0.0;
+  ungated.min_local_coverage = -1.0;
+  ungated.max_chance_inlier_fraction = 1.0;
 
   // The best orientations get their own shift (translation-only, coarsest level):
   // the triangulated centroid is only as good as the vessels' image centroids.
-  RefineParams shift_only = base;
+  RefineParams shift_only = ungated;
   shift_only.translation_only = true;
   shift_only.finest_level = static_cast<int>(coarsest);
-  shift_only.weak_inlier_fraction = 0.0;
-  shift_only.min_local_coverage = -1.0;
-  shift_only.max_chance_inlier_fraction = 1.0;
   shift_only.max_translation_mm = 80.0;
   const size_t shifted = std::min(scored.size(), static_cast<size_t>(search.shifted_candidates));
   for (size_t i = 0; i < shifted; ++i) {
-    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
-    start.topLeftCorner<3, 3>() = scored[i].R;
-    start.topRightCorner<3, 1>() = scored[i].t;
-    const RefineResult r = refineViews(model, views, start, shift_only);
+    const RefineResult r = refineViews(model, views, scored[i].pose(), shift_only);
     const Eigen::Matrix4d& pose = r.record.pose;
     scored[i].t = pose.topRightCorner<3, 1>();
     scored[i].score = truncatedScore(posedPoints(pts, pose), views, coarsest, search.truncate_px);
@@ -265,15 +271,10 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     if (distinct) picked.push_back(&scored[i]);
   }
 
-  // Candidates are refined without the quality gate (a wrong orientation is told
-  // apart by its score, not refused early); the winner is refined once more with
-  // the caller's parameters, whose checks give the status.
-  RefineParams wide = base;
+  // The winner is refined once more with the caller's checks, which give the status.
+  RefineParams wide = ungated;
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
-  wide.weak_inlier_fraction = 0.0;
-  wide.min_local_coverage = -1.0;
-  wide.max_chance_inlier_fraction = 1.0;
   wide.fine_loss_scale_px = refine.loss_scale_px;  // the wide kernel on every level while far from the answer
   // Both directions: the model's distance to the centrelines (0..1 of the
   // truncation) plus the part of the vessels near it the model leaves unexplained.
@@ -298,10 +299,7 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     }
   };
   for (const Scored* s : picked) {
-    Eigen::Matrix4d start = Eigen::Matrix4d::Identity();
-    start.topLeftCorner<3, 3>() = s->R;
-    start.topRightCorner<3, 1>() = s->t;
-    consider(start);
+    consider(s->pose());
   }
   if (!std::isfinite(best_score)) {
     out.best.record.status = RegistrationStatus::Failed;
