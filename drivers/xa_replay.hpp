@@ -5,6 +5,7 @@
 // for deterministic bench runs). The run itself is shared, not copied.
 #include <memory>
 #include <optional>
+#include <string>
 
 #include "core/image.hpp"
 #include "core/mailbox.hpp"
@@ -18,10 +19,22 @@ namespace carmd::drivers {
 // offsets, looped with one frame interval between the last frame and the next loop.
 TimeNs replayTime(const XaRun& run, std::uint64_t k);
 
+// How the two runs of a biplane pair line up in time: plane B's first frame plays
+// b_after_a_ns after plane A's (negative: before). From the acquisition start times
+// when both files have them and the runs overlap in time (one acquisition); else
+// the first frames together. `how` says which, and why.
+struct RunPairing {
+  TimeNs b_after_a_ns = 0;
+  std::string how;
+};
+RunPairing pairRuns(const XaRun& a, const XaRun& b);
+
 class XaReplayFrameSource final : public Source<Frame>, private PacedSource {
  public:
-  // `frames`: total frames to play (wraps around the run); 0: the run once.
-  XaReplayFrameSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0);
+  // `frames`: total frames to play (wraps around the run); 0: the run once. The
+  // run starts `offset_ns` after the pacer's origin (a biplane pair's later run).
+  XaReplayFrameSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0,
+                      TimeNs offset_ns = 0);
   std::string name() const override { return "xa-replay:" + run_->path; }
   std::optional<Frame> next() override;
   void stop() override { pacer_.stop(); }
@@ -29,6 +42,7 @@ class XaReplayFrameSource final : public Source<Frame>, private PacedSource {
  private:
   std::shared_ptr<const XaRun> run_;
   std::uint64_t total_;
+  TimeNs offset_ns_;
   std::uint64_t k_ = 0;
 };
 
@@ -37,7 +51,8 @@ class XaReplayAngulationSource final : public Source<Timed<Angulation>>, private
   // Each frame's angulation is published this long before the frame, so a
   // consumer that reads the sample valid at capture time finds it.
   static constexpr TimeNs kLeadNs = 1'000'000;
-  XaReplayAngulationSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0);
+  XaReplayAngulationSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0,
+                           TimeNs offset_ns = 0);
   std::string name() const override { return "xa-replay-angulation:" + run_->path; }
   std::optional<Timed<Angulation>> next() override;
   void stop() override { pacer_.stop(); }
@@ -45,6 +60,7 @@ class XaReplayAngulationSource final : public Source<Timed<Angulation>>, private
  private:
   std::shared_ptr<const XaRun> run_;
   std::uint64_t total_;
+  TimeNs offset_ns_;
   std::uint64_t k_ = 0;
 };
 

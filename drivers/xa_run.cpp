@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <limits>
 #include <memory>
@@ -576,6 +577,47 @@ Opened open(const std::string& path) {
   return o;
 }
 
+// DA "YYYYMMDD" and TM "HHMMSS.frac" (or the old "HH:MM:SS.frac") as seconds since
+// 1970 on the scanner's clock; nullopt where either does not parse.
+std::optional<double> dicomSeconds(std::string date, std::string time) {
+  std::erase(date, '.');
+  std::erase(time, ':');
+  if (date.size() != 8 || time.size() < 2) return std::nullopt;
+  auto digits = [](const std::string& s, std::size_t at, std::size_t n) -> std::optional<int> {
+    if (at + n > s.size()) return n == 2 ? std::optional<int>(0) : std::nullopt;
+    int v = 0;
+    for (std::size_t i = at; i < at + n; ++i) {
+      if (s[i] < '0' || s[i] > '9') return std::nullopt;
+      v = v * 10 + (s[i] - '0');
+    }
+    return v;
+  };
+  const auto y = digits(date, 0, 4), mo = digits(date, 4, 2), d = digits(date, 6, 2);
+  const auto h = digits(time, 0, 2), mi = digits(time, 2, 2), sec = digits(time, 4, 2);
+  if (!y || !mo || !d || !h || !mi || !sec || *mo < 1 || *mo > 12 || *d < 1 || *d > 31 || *h > 23 || *mi > 59 ||
+      *sec > 60)
+    return std::nullopt;
+  double fraction = 0.0;
+  if (time.size() > 7 && time[6] == '.') fraction = std::strtod(time.c_str() + 6, nullptr);
+  std::tm tm{};
+  tm.tm_year = *y - 1900;
+  tm.tm_mon = *mo - 1;
+  tm.tm_mday = *d;
+  tm.tm_hour = *h;
+  tm.tm_min = *mi;
+  tm.tm_sec = *sec;
+  return static_cast<double>(timegm(&tm)) + fraction;
+}
+
+std::optional<double> acquisitionStart(const Attributes& a) {
+  const std::string dt = a.string(DCM_AcquisitionDateTime);  // YYYYMMDDHHMMSS.frac&zone
+  if (dt.size() >= 10) {
+    const std::string local = dt.substr(0, dt.find_first_of("+-", 8));
+    if (auto s = dicomSeconds(local.substr(0, 8), local.substr(8))) return s;
+  }
+  return dicomSeconds(a.string(DCM_AcquisitionDate), a.string(DCM_AcquisitionTime));
+}
+
 // What both readers fill: pixel format, timing, shutter, patient position, GE table.
 void readCommon(Opened& o) {
   const Attributes& a = o.attributes;
@@ -585,6 +627,8 @@ void readCommon(Opened& o) {
   run.shutter = readShutter(a, run.notes);
   run.patient_position = a.string(DCM_PatientPosition);
   run.ge_table = readGeTable(a);
+  run.acquisition_start_s = acquisitionStart(a);
+  if (const auto type = a.strings(DCM_ImageType); type.size() >= 3) run.image_plane = type[2];
   run.detector = Detector::centered(o.pf.columns, o.pf.rows, kNaN);
 }
 

@@ -6,6 +6,7 @@
 // in XaRun::notes.
 #include <Eigen/Core>
 #include <stdexcept>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -72,6 +73,13 @@ struct XaRun {
   XaShutter shutter;
   std::string patient_position;  // PatientPosition (0018,5100), e.g. "HFS"
   GeTablePosition ge_table;
+  // When the acquisition started, seconds on the scanner's clock (its local time, no
+  // zone): AcquisitionDateTime (0008,002A), else AcquisitionDate (0008,0022) +
+  // AcquisitionTime (0008,0032); none where the file has neither. What pairs the two
+  // runs of a biplane acquisition in time.
+  std::optional<double> acquisition_start_s;
+  // ImageType (0008,0008) value 3: "SINGLE PLANE", "BIPLANE A", "BIPLANE B" ("" if absent).
+  std::string image_plane;
   std::vector<std::string> notes;  // derivations, assumptions, what was not used
 
   bool hasGeometry() const { return !angulation.empty(); }

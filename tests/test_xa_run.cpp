@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "drivers/xa_replay.hpp"
 #include "drivers/xa_run.hpp"
 
 namespace carmd::drivers {
@@ -296,6 +297,59 @@ TEST(XaMonochrome1, FramesAreInvertedWithinBitsStored) {
 
 // ---------------------------------------------------------------------------------
 // Bad input
+
+// ---------------------------------------------------------------------------------
+// Biplane pairs: which plane a run is, when it was acquired, how two runs line up
+
+TEST(XaBiplane, AcquisitionTimeAndPlaneAreRead) {
+  const std::string source = phantom("IM1");
+  SKIP_UNLESS_PRESENT(source);
+  const XaRun run = readXaRun(source);
+  EXPECT_EQ(run.image_plane, "SINGLE PLANE");  // ImageType DERIVED\PRIMARY\SINGLE PLANE
+  ASSERT_TRUE(run.acquisition_start_s.has_value());
+  EXPECT_DOUBLE_EQ(*run.acquisition_start_s, 1412693838.0);  // 20141007 145718.000
+}
+
+TEST(XaBiplane, APairIsLinedUpByItsAcquisitionTimes) {
+  const std::string a_source = phantom("IM1"), b_source = phantom("IM5");
+  SKIP_UNLESS_PRESENT(a_source);
+  SKIP_UNLESS_PRESENT(b_source);
+  TempDir tmp;
+  // The two planes of one acquisition: plane B's first pulse 33 ms after plane A's.
+  // A's time as a DateTime with a zone, B's as Date + Time (both forms are read).
+  const std::string a_file = editedCopy(tmp, a_source, "a.dcm", [](DcmDataset& ds) {
+    ds.putAndInsertString(DCM_ImageType, "ORIGINAL\\PRIMARY\\BIPLANE A");
+    ds.putAndInsertString(DCM_AcquisitionDateTime, "20141007145718.250+0200");
+  });
+  const std::string b_file = editedCopy(tmp, b_source, "b.dcm", [](DcmDataset& ds) {
+    ds.putAndInsertString(DCM_ImageType, "ORIGINAL\\PRIMARY\\BIPLANE B");
+    ds.putAndInsertString(DCM_AcquisitionDate, "20141007");
+    ds.putAndInsertString(DCM_AcquisitionTime, "145718.283");
+  });
+  const XaRun a = readXaRun(a_file), b = readXaRun(b_file);
+  EXPECT_EQ(a.image_plane, "BIPLANE A");
+  EXPECT_EQ(b.image_plane, "BIPLANE B");
+  const RunPairing pair = pairRuns(a, b);
+  EXPECT_NEAR(static_cast<double>(pair.b_after_a_ns), 33e6, 1e3) << pair.how;  // seconds since 1970 in a double
+  EXPECT_NE(pair.how.find("acquisition times"), std::string::npos) << pair.how;
+  EXPECT_NEAR(static_cast<double>(pairRuns(b, a).b_after_a_ns), -33e6, 1e3);
+
+  // Runs acquired minutes apart (the shared GE runs) are not one acquisition: they
+  // start together, and the pairing says why.
+  const RunPairing apart = pairRuns(readXaRun(a_source), readXaRun(b_source));
+  EXPECT_EQ(apart.b_after_a_ns, 0);
+  EXPECT_NE(apart.how.find("128.0 s apart"), std::string::npos) << apart.how;
+
+  const std::string untimed = editedCopy(tmp, b_source, "untimed.dcm", [](DcmDataset& ds) {
+    for (const DcmTagKey& key : {DCM_AcquisitionDate, DCM_AcquisitionTime, DCM_AcquisitionDateTime})
+      delete ds.remove(key);
+  });
+  const XaRun no_time = readXaRun(untimed);
+  EXPECT_FALSE(no_time.acquisition_start_s.has_value());
+  const RunPairing unknown = pairRuns(a, no_time);
+  EXPECT_EQ(unknown.b_after_a_ns, 0);
+  EXPECT_NE(unknown.how.find(untimed + " has no acquisition time"), std::string::npos) << unknown.how;
+}
 
 TEST(XaBadInput, MissingFileNamesThePath) {
   const std::string file = "/nonexistent/carmd/run.dcm";
