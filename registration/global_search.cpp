@@ -170,8 +170,10 @@ double angleBetweenDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
 
 }  // namespace
 
-GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
-                                    const GlobalSearchParams& search, const RefineParams& refine) {
+namespace {
+
+GlobalSearchResult searchJointly(const VesselModel& model, std::span<const RegistrationView> views,
+                                 const GlobalSearchParams& search, const RefineParams& refine) {
   const auto t0 = std::chrono::steady_clock::now();
   GlobalSearchResult out;
   out.start_pose = Eigen::Matrix4d::Identity();
@@ -325,6 +327,32 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
   out.best = refineViews(model, views, best_pose, base);
   out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return out;
+}
+
+}  // namespace
+
+GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
+                                    const GlobalSearchParams& search, const RefineParams& refine) {
+  GlobalSearchResult joint = searchJointly(model, views, search, refine);
+  if (views.size() < 2 || joint.best.record.status != RegistrationStatus::Failed) return joint;
+  // Views the joint search could not solve (it scores orientations without a shift
+  // per view, so views whose vessel centroids triangulate poorly mislead it, e.g.
+  // IM1 + IM5): each view alone (the single-view search, chamfer matched), then every
+  // view refined from there; the first pose all views accept is the answer.
+  for (size_t i = 0; i < views.size(); ++i) {
+    const GlobalSearchResult one = searchJointly(model, views.subspan(i, 1), search, refine);
+    joint.seconds += one.seconds;
+    joint.candidates_refined += one.candidates_refined;
+    if (one.best.record.status == RegistrationStatus::Failed) continue;
+    RefineResult all = refineViews(model, views, one.best.record.pose, refine);
+    ++joint.candidates_refined;
+    if (all.record.status == RegistrationStatus::Failed) continue;
+    joint.best = std::move(all);
+    joint.start_pose = one.best.record.pose;
+    joint.centroid_lps = one.centroid_lps;
+    return joint;
+  }
+  return joint;
 }
 
 }  // namespace carmd

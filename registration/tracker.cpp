@@ -39,8 +39,17 @@ RegistrationTracker::RegistrationTracker(const VesselModel& model, const Eigen::
 
 RegistrationTracker::~RegistrationTracker() { worker_.stop(); }
 
+void RegistrationTracker::submit(std::span<const Shot> shots) {
+  if (shots.empty()) return;
+  Job job;
+  job.t_capture_ns = shots.front().frame.t_capture_ns;
+  for (const Shot& s : shots) job.planes.push_back({s.frame.image, s.view});
+  worker_.submit(std::move(job));
+}
+
 void RegistrationTracker::submit(const Frame& frame, const CarmView& view) {
-  worker_.submit(Job{frame.image, frame.t_capture_ns, view});
+  const Shot shot{frame, view};
+  submit(std::span<const Shot>(&shot, 1));
 }
 
 TrackedRegistration RegistrationTracker::latest() const { return *worker_.latest(); }
@@ -62,15 +71,16 @@ TrackerStats RegistrationTracker::stats() const {
 TrackedRegistration RegistrationTracker::work(const Job& job) {
   // Warm start from the last accepted pose.
   double refine_ms = 0.0;
-  bool skipped = false;
-  RegistrationRecord attempt = process(job, last_.shown.pose, refine_ms, skipped);
+  int views = 0;
+  RegistrationRecord attempt = process(job, last_.shown.pose, refine_ms, views);
   ++last_.processed;
   last_.t_last_processed_ns = job.t_capture_ns;
-  if (skipped) {
+  if (views == 0) {
     ++skipped_;
   } else {
     ++refined_;
     last_.last_attempt = attempt;
+    last_.views = views;
     last_.refine_ms = refine_ms;
     last_.t_done_ns = monotonicNowNs();
     if (attempt.status == RegistrationStatus::Ok || attempt.status == RegistrationStatus::Weak) {
@@ -84,14 +94,17 @@ TrackedRegistration RegistrationTracker::work(const Job& job) {
 }
 
 RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms,
-                                                bool& skipped) {
+                                                int& views) {
   const TimeNs t0 = monotonicNowNs();
-  const FeatureMaps maps = computeFeatureMaps(job.image, params_.features);
-  if (maps.vessel_fraction < params_.min_vessel_fraction) {
-    skipped = true;
-    return {};
+  std::vector<RegistrationView> filled;
+  for (const Job::Plane& plane : job.planes) {
+    FeatureMaps maps = computeFeatureMaps(plane.image, params_.features);
+    if (maps.vessel_fraction >= params_.min_vessel_fraction) filled.push_back({plane.view, std::move(maps)});
   }
-  RegistrationRecord rec = refineSingleView(model_, job.view, maps, start, params_.refine);
+  views = static_cast<int>(filled.size());
+  if (filled.empty()) return {};
+  // One plane: the depth prior holds the depth. Two planes at an angle observe it.
+  RegistrationRecord rec = refineViews(model_, filled, start, params_.refine).record;
   rec.t_frame_ns = job.t_capture_ns;
   refine_ms = msBetween(t0, monotonicNowNs());
   if (rec.status == RegistrationStatus::Ok || rec.status == RegistrationStatus::Weak) {

@@ -1,6 +1,8 @@
 #pragma once
 // Per-frame registration on a worker thread: each new frame (its view from the
-// angulation valid at capture) is refined from the last accepted pose; the frame
+// angulation valid at capture) is refined from the last accepted pose; on a biplane
+// system the two planes' frames paired in time are refined jointly (one pose
+// explains both, and the second view observes the depth the first cannot); the frame
 // path only hands frames over and reads the newest result, so it never waits
 // (step mode may wait for a frame's own result to stay deterministic). Frames
 // without enough vessel signal are skipped. A failed refinement never replaces
@@ -11,7 +13,9 @@
 #include <chrono>
 #include <cstdint>
 #include <optional>
+#include <span>
 #include <string>
+#include <vector>
 
 #include "core/geometry.hpp"
 #include "core/image.hpp"
@@ -67,6 +71,7 @@ struct TrackedRegistration {
   RegistrationRecord last_attempt;  // the newest refinement (Machine when none yet), its reason if it failed
   double refine_ms = 0.0;          // of the last attempt, features included
   TimeNs t_done_ns = 0;            // when the last attempt finished
+  int views = 0;                   // planes the last attempt was refined on (0: none yet)
   std::uint64_t processed = 0;     // frames the worker has finished (refined or skipped)
   TimeNs t_last_processed_ns = 0;  // capture time of the newest frame the worker finished
 };
@@ -80,7 +85,16 @@ class RegistrationTracker {
   RegistrationTracker(const RegistrationTracker&) = delete;
   RegistrationTracker& operator=(const RegistrationTracker&) = delete;
 
-  // Never blocks on the worker: a frame still waiting is replaced (counted).
+  // One plane's frame and its view, for a joint refinement.
+  struct Shot {
+    const Frame& frame;
+    const CarmView& view;
+  };
+  // Never blocks on the worker: a job still waiting is replaced (counted). Several
+  // shots (the planes of a biplane system, paired in time) are refined jointly; the
+  // first one's capture time names the job (waitFor). Planes without enough vessel
+  // signal are left out; a job with none left is skipped.
+  void submit(std::span<const Shot> shots);
   void submit(const Frame& frame, const CarmView& view);
   TrackedRegistration latest() const;
   // Waits until the frame captured at t_frame_ns (or a later one) has been processed.
@@ -89,12 +103,15 @@ class RegistrationTracker {
 
  private:
   struct Job {
-    GreyImage image;
+    struct Plane {
+      GreyImage image;
+      CarmView view;
+    };
+    std::vector<Plane> planes;
     TimeNs t_capture_ns = 0;
-    CarmView view;
   };
   TrackedRegistration work(const Job& job);
-  RegistrationRecord process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms, bool& skipped);
+  RegistrationRecord process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms, int& views);
 
   const VesselModel& model_;
   const Eigen::Matrix4d machine_pose_;
