@@ -37,17 +37,24 @@ int benchFramePath(const BenchFramePathFlags& flags) {
   auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer) {
     Config c = config;
     c.overlay_style.mirror_enabled = mirror_on;
-    Compositor compositor(c, world.model, soi, world.model.spot_radii_mm.front(), renderer, false);
+    MirrorController mirror(c.mirror);
+    Compositor compositor(c, c.detector, world.model, soi, world.model.spot_radii_mm.front(), mirror, renderer, false);
+    TrackedRegistration machine;  // the pose as stored: no tracker in this benchmark
+    machine.shown = machine.last_attempt = machineRegistration(Eigen::Matrix4d::Identity(), 0);
+    auto compose = [&] {
+      return compositor.compose(frame, angulation, compositor.judgeGeometry(frame, angulation, frame.t_capture_ns),
+                                machine);
+    };
     if (renderer) {  // a first layer exists before timing, as in a running daemon
-      compositor.compose(frame, angulation, {}, frame.t_capture_ns);
+      compose();
       renderer->waitFor(renderer->stats().requests, std::chrono::seconds(60));
     }
     std::vector<double> ms;
     for (int i = 0; i < flags.iterations + 10; ++i) {
       frame.sequence = static_cast<std::uint64_t>(i);
-      const std::vector<MirrorInput> orbit = {{0, MirrorAction::Orbit, 1.0, 0.0}};
       const TimeNs t0 = monotonicNowNs();
-      OutputFrame out = compositor.compose(frame, angulation, orbit, frame.t_capture_ns);
+      mirror.apply({0, MirrorAction::Orbit, 1.0, 0.0});
+      OutputFrame out = compose();
       const TimeNs t1 = monotonicNowNs();
       if (i >= 10) ms.push_back(static_cast<double>(t1 - t0) / kNsPerMs);  // 10 warm-up frames
     }

@@ -72,11 +72,12 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   return flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
 }
 
-int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
+int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_paths,
+                  const std::optional<std::string>& pose_path,
                   const std::atomic<bool>& stop) {
   ReplayOptions replay;
   replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
-  replay.dicom_path = dicom_path;
+  replay.dicom_paths = dicom_paths;
   replay.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path);
   if (pose_path) {
@@ -85,13 +86,15 @@ int commandReplay(const RunFlags& flags, const std::string& dicom_path, const st
     replay.table_reference = file.table_reference;
     replay.pose_source = *pose_path;
   } else {
-    // No pose: register on the run itself first, as `carmd register` would.
+    // No pose: register on the run (both planes' runs, jointly) first, as `carmd register` would.
     RegisterOptions reg;
     reg.model_path = *flags.model_path;
-    reg.dicom_paths = {dicom_path};
+    reg.dicom_paths = dicom_paths;
     const nlohmann::json report = registerXa(reg);
+    std::string runs;
+    for (const std::string& p : dicom_paths) runs += (runs.empty() ? "" : " and ") + p;
     if (report["status"] == "failed")
-      throw UsageError("replay: registering the model on " + dicom_path + " failed (" +
+      throw UsageError("replay: registering the model on " + runs + " failed (" +
                        report["reason"].get<std::string>() + "); give a start pose with --pose");
     for (int r = 0; r < 4; ++r)
       for (int c = 0; c < 4; ++c) replay.pose(r, c) = report["pose"][r][c].get<double>();
@@ -219,6 +222,8 @@ int commandXaInfo(const std::string& path, bool frames_only) {
                     {"pixel_spacing_mm", {run.detector.spacing_col_mm, run.detector.spacing_row_mm}},
                     {"spacing_source", run.spacing_source},
                     {"patient_position", run.patient_position},
+                    {"image_plane", run.image_plane},
+                    {"acquisition_start_s", run.acquisition_start_s ? json(*run.acquisition_start_s) : json(nullptr)},
                     {"ge_table", {{"present", run.ge_table.present}, {"vertical_mm", run.ge_table.vertical_mm},
                                   {"longitudinal_mm", run.ge_table.longitudinal_mm},
                                   {"lateral_mm", run.ge_table.lateral_mm}}},

@@ -55,7 +55,8 @@ struct ExportFlags {
 };
 
 // `carmd replay FILE`: flags.model_path is required; `pose_path` or a registration first.
-int commandReplay(const RunFlags& flags, const std::string& dicom_path, const std::optional<std::string>& pose_path,
+int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_paths,
+                  const std::optional<std::string>& pose_path,
                   const std::atomic<bool>& stop);
 // `carmd sim angulation`: the C-arm interface's twin on a real wire (bench, VM rig).
 int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,

@@ -16,18 +16,18 @@ Scene sceneFrom(const Config& c, const CarmView& view, const MirrorState& ms, co
   return scene;
 }
 
-Compositor::Compositor(const Config& config, const VesselModel& model, Eigen::Vector3d soi, double soi_radius_mm,
-                       LayerRenderer* renderer, bool wait_for_layer, RegistrationTracker* tracker,
-                       const Eigen::Matrix4d& machine_pose)
+Compositor::Compositor(const Config& config, const Detector& detector, const VesselModel& model, Eigen::Vector3d soi,
+                       double soi_radius_mm, const MirrorController& mirror, LayerRenderer* renderer,
+                       bool wait_for_layer, std::string plane)
     : config_(config),
+      detector_(detector),
       model_(model),
       soi_(std::move(soi)),
       soi_radius_mm_(soi_radius_mm),
-      mirror_(config.mirror),
+      mirror_(mirror),
       renderer_(renderer),
       wait_for_layer_(wait_for_layer),
-      tracker_(tracker),
-      machine_pose_(machine_pose) {}
+      plane_(std::move(plane)) {}
 
 Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                                                TimeNs t_now_ns) const {
@@ -41,7 +41,7 @@ Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::op
     return g;
   }
   try {
-    g.view = makeCarmView(angulation->value, config_.detector);
+    g.view = makeCarmView(angulation->value, detector_);
   } catch (const GeometryError& e) {
     g.reason = std::string("invalid angulation: ") + e.what();
     return g;
@@ -61,22 +61,6 @@ Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::op
     g.state = OverlayState::Live;
   }
   return g;
-}
-
-// Only frames whose geometry is live are registered on (a moving or stale C-arm
-// would teach the tracker a wrong pose). Step mode waits for this frame's result.
-TrackedRegistration Compositor::registrationFor(const Frame& frame, const Geometry& geometry) {
-  if (!tracker_) {
-    TrackedRegistration machine;
-    machine.shown = machine.last_attempt = machineRegistration(machine_pose_, 0);
-    return machine;
-  }
-  if (geometry.view && geometry.state == OverlayState::Live) {
-    tracker_->submit(frame, *geometry.view);
-    if (wait_for_layer_)
-      if (auto done = tracker_->waitFor(frame.t_capture_ns, std::chrono::seconds(30))) return *done;
-  }
-  return tracker_->latest();
 }
 
 // The 3D layer of this frame's scene: the newest one in real time (never
@@ -142,6 +126,7 @@ OverlayAnnotations Compositor::drawAnnotations(cv::Mat& bgr, const FrameRecord& 
   overlay.mirror = layer.shown_mirror ? &*layer.shown_mirror : nullptr;
   overlay.state = record.state;
   overlay.status_text = record.reason.empty() ? std::string(toString(ms.encoding)) : record.reason;
+  if (!plane_.empty()) overlay.status_text = "plane " + plane_ + " | " + overlay.status_text;
   // A failed registration is never shown as a good one: the banner says the pose
   // drawn is the last accepted (or the machine) pose.
   if (registrationAttemptFailed(record))
@@ -167,23 +152,19 @@ DrawSettings Compositor::drawSettings() const {
 }
 
 OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                                const std::vector<MirrorInput>& inputs, TimeNs t_now_ns) {
-  for (const auto& input : inputs) mirror_.apply(input);
-  const Geometry geometry = judgeGeometry(frame, angulation, t_now_ns);
-
+                                const Geometry& geometry, const TrackedRegistration& registration) {
   OutputFrame out;
   FrameRecord& r = out.record;
+  r.plane = plane_;
   r.seq = frame.sequence;
   r.t_capture_ns = frame.t_capture_ns;
   r.angulation = angulation;
-  r.detector = config_.detector;
+  r.detector = detector_;
   r.bits = frame.image.bits;
   r.view = geometry.view;
   r.state = geometry.state;
   r.reason = geometry.reason;
-  r.inputs_applied = inputs.size();
-  r.tracking = tracker_ != nullptr;
-  r.registration = registrationFor(frame, geometry);
+  r.registration = registration;
   r.soi_model_mm = soi_;
   r.soi_mm = transformPoint(r.registration.shown.pose, soi_);
   if (geometry.view) r.mirror = mirror_.frame(*geometry.view, r.soi_mm);

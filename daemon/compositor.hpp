@@ -1,9 +1,10 @@
 #pragma once
-// Turns one captured frame into one output frame, in steps that each read on
-// their own: the angulation valid at its capture time decides the geometry and
-// the safety state; the registration gives the pose; the mirror follows its
-// input; the 3D layer (or the CPU centerlines) and the annotations are drawn;
-// the frame's record is filled.
+// Turns one plane's captured frame into its output frame, in steps that each read
+// on their own: the angulation valid at its capture time decides the geometry and
+// the safety state; the registration (which the frame loop asks for, jointly for
+// the planes of a biplane system) gives the pose; the mirror is the one the loop
+// steers; the 3D layer (or the CPU centerlines) and the annotations are drawn; the
+// frame's record is filled.
 //
 // Frames: the mirror, the spot of interest and every annotation are computed in
 // the patient frame (LPS). Only the 3D layer is rendered in the model's frame
@@ -42,29 +43,36 @@ struct OutputFrame {
 
 class Compositor {
  public:
-  // `renderer`: the 3D layer service, or null for the CPU centerline overlay.
-  // `wait_for_layer`: step mode waits for the layer of each frame's scene, so runs
-  // are deterministic; real time never waits and uses the newest layer.
-  // `soi` is in the model's frame. `tracker`: per-frame registration, or null for
-  // the machine-based pose alone (`machine_pose`, model -> patient).
-  Compositor(const Config& config, const VesselModel& model, Eigen::Vector3d soi, double soi_radius_mm = 0.0,
-             LayerRenderer* renderer = nullptr, bool wait_for_layer = false, RegistrationTracker* tracker = nullptr,
-             const Eigen::Matrix4d& machine_pose = Eigen::Matrix4d::Identity());
-
-  // `angulation` is the sample valid at the frame's capture time, if any.
-  // `inputs` are the mirror events stamped up to that time. `t_now_ns` is when the
-  // frame is composed: a frame older than the stale limit is not shown as live.
-  OutputFrame compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                      const std::vector<MirrorInput>& inputs, TimeNs t_now_ns);
-
-  const MirrorController& mirror() const { return mirror_; }
-
- private:
+  // The geometry of a frame: its view from the angulation valid at capture, and
+  // whether the overlay may be live.
   struct Geometry {
     std::optional<CarmView> view;
     OverlayState state = OverlayState::Hidden;
     std::string reason;
   };
+
+  // One plane's compositor. `detector`: that plane's. `mirror`: the one mirror every
+  // plane shows (the frame loop applies its input). `renderer`: this plane's 3D
+  // layer service, or null for the CPU centerline overlay. `wait_for_layer`: step
+  // mode waits for the layer of each frame's scene, so runs are deterministic; real
+  // time never waits and uses the newest layer. `soi` is in the model's frame.
+  // `plane`: "A" or "B" on a biplane system (in the banner and the record), else "".
+  Compositor(const Config& config, const Detector& detector, const VesselModel& model, Eigen::Vector3d soi,
+             double soi_radius_mm, const MirrorController& mirror, LayerRenderer* renderer = nullptr,
+             bool wait_for_layer = false, std::string plane = {});
+
+  // `angulation` is the sample valid at the frame's capture time, if any. `t_now_ns`
+  // is when the frame is composed: a frame older than the stale limit is not live.
+  Geometry judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                         TimeNs t_now_ns) const;
+  // The output frame, drawn with `registration` (the pose of this instant, from the
+  // tracker or the machine) and the mirror as it now stands.
+  OutputFrame compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                      const Geometry& geometry, const TrackedRegistration& registration);
+
+  const Detector& detector() const { return detector_; }
+
+ private:
   // What the 3D layer step drew.
   struct LayerOutcome {
     bool drawn = false;
@@ -72,23 +80,20 @@ class Compositor {
     std::optional<MirrorFrame> shown_mirror;  // the mirror the picture shows (patient frame)
   };
 
-  Geometry judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                         TimeNs t_now_ns) const;
-  TrackedRegistration registrationFor(const Frame& frame, const Geometry& geometry);
   LayerOutcome drawLayer(cv::Mat& bgr, const Geometry& geometry, const Eigen::Matrix4d& pose,
                          const std::optional<MirrorFrame>& mirror);
   OverlayAnnotations drawAnnotations(cv::Mat& bgr, const FrameRecord& record, const LayerOutcome& layer) const;
   DrawSettings drawSettings() const;
 
   const Config& config_;
+  Detector detector_;
   const VesselModel& model_;
   Eigen::Vector3d soi_;
   double soi_radius_mm_;
-  MirrorController mirror_;
+  const MirrorController& mirror_;
   LayerRenderer* renderer_;
   bool wait_for_layer_;
-  RegistrationTracker* tracker_;
-  Eigen::Matrix4d machine_pose_;
+  std::string plane_;
 };
 
 }  // namespace carmd

@@ -45,6 +45,16 @@ OptionList describe(Config& c) {
              kDisplayOutputs);
   v.fields(c.display_options);
   v.section("registration").fields(c.registration, c.tracker);
+  v.section("biplane", "a biplane system's second plane (B)").fields(c.biplane);
+  v.section("biplane.carm", "plane B's start angulation in simulation (the table is plane A's)");
+  v.field("primary_deg", c.angulation_b.primary_deg, "LAO +, RAO -", Range{-180, 180});
+  v.field("secondary_deg", c.angulation_b.secondary_deg, "CRAN +, CAUD -", Range{-90, 90});
+  v.field("sid_mm", c.angulation_b.sid_mm, "source to image (detector) distance", Range{100, 3000});
+  v.field("sod_mm", c.angulation_b.sod_mm, "source to isocentre distance", Range{50, 2900});
+  v.section("biplane.input.v4l2", "plane B's grabber, C-arm link (the kind of [input]) and output").fields(c.capture_b);
+  v.section("biplane.input.serial").fields(c.serial_b);
+  v.section("biplane.input.udp").fields(c.udp_b);
+  v.section("biplane.output.v4l2").fields(c.v4l2_output_b);
   v.section("render").field("egl_device", c.egl_device,
                             "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works", Range{-1, 64});
   return v;
@@ -294,10 +304,16 @@ void resolveConfig(Config& c) {
   d.cx = c.principal_point[0] < 0 ? (d.width - 1) / 2.0 : c.principal_point[0];
   d.cy = c.principal_point[1] < 0 ? (d.height - 1) / 2.0 : c.principal_point[1];
   c.sim.fluoro.seed = c.sim.noiseSeed();
+  c.angulation_b.table_mm = c.angulation.table_mm;  // one table under both planes
   try {
     makeCarmView(c.angulation, c.detector);
   } catch (const GeometryError& e) {
     throw ConfigError(std::string("carm: impossible geometry: ") + e.what());
+  }
+  try {
+    makeCarmView(c.angulation_b, c.detector);
+  } catch (const GeometryError& e) {
+    throw ConfigError(std::string("biplane.carm: impossible geometry: ") + e.what());
   }
 }
 

@@ -130,6 +130,24 @@ struct RegistrationSettings {
   }
 };
 
+// [biplane]: the second imaging plane (B) of a biplane system. Plane A's frames
+// drive the frame loop; plane B's newest frame is paired with each of A's in time
+// and the pose is refined on both at once (the second view observes the depth).
+struct BiplaneSettings {
+  bool enabled = false;
+  double pair_within_ms = 50.0;
+
+  template <class V>
+  void visitFields(V& v) {
+    v.field("enabled", enabled,
+            "a second plane (B): the simulator's, or a second grabber and C-arm link "
+            "(`carmd replay A.dcm B.dcm` turns it on)");
+    v.field("pair_within_ms", pair_within_ms,
+            "plane B's newest frame is registered jointly with plane A's when captured this close to it",
+            Range{0, 10000});
+  }
+};
+
 // A module's settings struct with some members set to the daemon's defaults.
 template <class T, class F>
 T daemonDefaults(F set) {
@@ -166,6 +184,17 @@ struct Config {
   DisplayOptions display_options = daemonDefaults<DisplayOptions>([](auto& o) { o.width = o.height = 1024; });
   TrackerParams tracker;
   RegistrationSettings registration;
+  // Plane B: its start angulation (the simulator's; a suite's comes from its link,
+  // the table being plane A's), grabber, C-arm link and output. Its detector is
+  // [detector] (a replayed run's is its own).
+  BiplaneSettings biplane;
+  Angulation angulation_b = daemonDefaults<Angulation>([](auto& a) { a.primary_deg = -60.0, a.secondary_deg = 0.0; });
+  drivers::V4l2CaptureOptions capture_b =
+      daemonDefaults<drivers::V4l2CaptureOptions>([](auto& o) { o.device = "/dev/video1"; });
+  drivers::SerialAngulationConfig serial_b =
+      daemonDefaults<drivers::SerialAngulationConfig>([](auto& o) { o.device_path = "/dev/ttyUSB1"; });
+  drivers::UdpAngulationConfig udp_b = daemonDefaults<drivers::UdpAngulationConfig>([](auto& o) { o.port = 5006; });
+  drivers::V4l2OutputOptions v4l2_output_b;
 };
 
 // What `carmd config` prints: every key with its default and doc, from the table.

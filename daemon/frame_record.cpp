@@ -65,6 +65,7 @@ json registrationJson(const FrameRecord& r) {
           {"attempt", {{"status", toString(attempt.status)},
                        {"t_frame_ns", attempt.t_frame_ns},
                        {"ms", r.registration.refine_ms},
+                       {"views", r.registration.views},
                        {"reason", attempt.reason}}},
           {"tracking", r.tracking}};
 }
@@ -120,6 +121,10 @@ json toJson(const FrameRecord& r) {
       {"annotations", annotationsJson(r.annotations)},
   };
   if (!r.png.empty()) j["png"] = r.png;
+  if (!r.plane.empty()) {
+    j["plane"] = r.plane;
+    j["paired_seq"] = r.paired_seq ? json(*r.paired_seq) : json(nullptr);
+  }
   return j;
 }
 

@@ -42,6 +42,10 @@ struct DrawSettings {
 };
 
 struct FrameRecord {
+  // Biplane runs: the plane ("A", "B") and the other plane's frame this one was
+  // paired with in time (registered jointly), if any. Empty for a single plane.
+  std::string plane;
+  std::optional<std::uint64_t> paired_seq;
   std::uint64_t seq = 0;
   TimeNs t_capture_ns = 0;
   TimeNs t_output_ns = 0;  // set when the frame leaves the pipeline

@@ -163,10 +163,13 @@ int main(int argc, char** argv) {
 
   // carmd replay
   RunFlags replay_flags;
-  std::string replay_file;
+  std::vector<std::string> replay_files;
   std::optional<std::string> replay_pose;
   auto* replay_cmd = app.add_subcommand("replay", "Run the whole pipeline on a recorded DICOM XA run");
-  replay_cmd->add_option("file", replay_file, "DICOM XA file")->required()->check(CLI::ExistingFile);
+  replay_cmd->add_option("files", replay_files, "DICOM XA run; two: a biplane pair (plane A, plane B), paired by time")
+      ->required()
+      ->expected(1, 2)
+      ->check(CLI::ExistingFile);
   replay_cmd->add_option("--model", replay_flags.model_path, "Centerlines: .vtk, .vtp or carmd .json")
       ->required()
       ->check(CLI::ExistingFile);
@@ -254,7 +257,7 @@ int main(int argc, char** argv) {
     if (*geo_cmd) return commandGeometry(geo);
     if (*replay_cmd) {
       installSignalHandlers();
-      return commandReplay(replay_flags, replay_file, replay_pose, g_stop);
+      return commandReplay(replay_flags, replay_files, replay_pose, g_stop);
     }
     if (*hid_describe_cmd) {
       const nlohmann::json d = drivers::describeHid(hid_path);

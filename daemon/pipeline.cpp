@@ -1,5 +1,6 @@
 // The one frame loop every run mode shares: sources (one thread each) ->
-// mailboxes -> compositor -> sinks, and the run's summary. What it runs is built
+// mailboxes -> the registration of the instant -> each plane's compositor ->
+// sinks, and the run's summary. What it runs is built
 // by PipelineBuilder (pipeline_builder.cpp) for each mode (run_modes.cpp).
 #include "daemon/pipeline.hpp"
 
@@ -7,8 +8,11 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstdlib>
+#include <deque>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <span>
 
 #include "core/mailbox.hpp"
 #include "core/stats.hpp"
@@ -21,12 +25,51 @@
 namespace carmd {
 namespace {
 
-// What the loop counts of one run.
+// What the loop counts of one plane.
 struct RunCounters {
   std::vector<double> latencies_ms;
   std::uint64_t out = 0, sequence_gaps = 0, live = 0, stale = 0, hidden = 0;
   std::optional<std::uint64_t> last_seq;
 };
+
+// One plane as the loop runs it: its mailbox, its angulation history, its
+// compositor and what it counted.
+struct PlaneLoop {
+  PlaneLoop(Plane& p, const Config& config, const PipelineWorld& world, const MirrorController& mirror, bool step,
+            bool biplane)
+      : plane(p), compositor(config, p.detector, *world.model, world.soi, world.soi_radius_mm, mirror,
+                             p.renderer.get(), step, biplane ? p.name : std::string()) {}
+  Plane& plane;
+  Mailbox<Frame> frames;
+  TimedHistory<Angulation> angulation;
+  Compositor compositor;
+  RunCounters n;
+
+  // Every sequence number missing at the output is a lost frame, whether the
+  // source skipped it or the mailbox overwrote it.
+  void countSequence(const Frame& f) {
+    n.sequence_gaps += f.sequence - (n.last_seq ? *n.last_seq + 1 : 0);
+    n.last_seq = f.sequence;
+  }
+};
+
+// The pose of this instant: the planes whose geometry is live are submitted, jointly
+// (a moving or stale C-arm would teach the tracker a wrong pose); step mode waits
+// for this instant's result. Without a tracker: the machine pose.
+TrackedRegistration registrationFor(RegistrationTracker* tracker, const Eigen::Matrix4d& machine_pose,
+                                    std::span<const RegistrationTracker::Shot> shots, bool wait) {
+  if (!tracker) {
+    TrackedRegistration machine;
+    machine.shown = machine.last_attempt = machineRegistration(machine_pose, 0);
+    return machine;
+  }
+  if (!shots.empty()) {
+    tracker->submit(shots);
+    if (wait)
+      if (auto done = tracker->waitFor(shots.front().frame.t_capture_ns, std::chrono::seconds(30))) return *done;
+  }
+  return tracker->latest();
+}
 
 nlohmann::json trackerSummary(const RegistrationTracker& tracker) {
   const TrackerStats ts = tracker.stats();
@@ -34,7 +77,7 @@ nlohmann::json trackerSummary(const RegistrationTracker& tracker) {
   return {{"submitted", ts.submitted}, {"superseded", ts.superseded}, {"skipped", ts.skipped},
           {"refined", ts.refined},     {"accepted", ts.accepted},     {"failed", ts.failed},
           {"last_status", toString(last.last_attempt.status)},
-          {"last_reason", last.last_attempt.reason}};
+          {"last_reason", last.last_attempt.reason}, {"last_views", last.views}};
 }
 
 nlohmann::json layerSummary(const LayerRenderer& renderer) {
@@ -44,77 +87,11 @@ nlohmann::json layerSummary(const LayerRenderer& renderer) {
           {"last_error", renderer.lastError()}};
 }
 
-}  // namespace
-
-int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>& stop) {
-  const Config& config = options.config;
-  const bool step = p.step_clock != nullptr;
-  const VesselModel& model = *p.world.model;
-
-  Mailbox<Frame> frames;
-  TimedHistory<Angulation> angulation;
-  EventQueue<MirrorInput> inputs;
-
-  std::unique_ptr<RegistrationTracker> tracker;
-  if (config.registration.tracking)
-    tracker = std::make_unique<RegistrationTracker>(model, p.world.machine_pose, config.tracker);
-  Compositor compositor(config, model, p.world.soi, p.world.soi_radius_mm, p.renderer.get(), step, tracker.get(),
-                        p.world.machine_pose);
-
-  // Created last, once everything that can fail at start-up has started.
-  std::unique_ptr<Recorder> recorder;
-  if (options.record_dir) recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite);
-  RunCounters n;
-  const TimeNs t_start = monotonicNowNs();
-
-  {
-    // Declared after the mailboxes and sources they feed: joined before those go.
-    SourceThread<Timed<Angulation>> carm_thread(*p.angulation, [&](Timed<Angulation> s) { angulation.publish(s); });
-    SourceThread<MirrorInput> input_thread(*p.inputs, [&](MirrorInput e) { inputs.publish(e); });
-    SourceThread<Frame> frame_thread(*p.frames, [&](Frame f) { frames.publish(std::move(f)); },
-                                     [&] { frames.close(); });
-
-    const auto limit = static_cast<std::uint64_t>(config.run.frames);
-    for (std::uint64_t k = 0; !stop && (limit == 0 || n.out < limit); ++k) {
-      std::optional<Frame> frame;
-      if (step) {
-        p.step_clock->advanceTo(p.pacer->origin() + p.step_time(k));
-        frame = frames.take();
-        if (!frame && frames.closed()) break;
-      } else {
-        frame = frames.waitTake(std::chrono::milliseconds(100));
-      }
-      if (!frame) {
-        if (frames.closed()) break;
-        continue;
-      }
-      const TimeNs t_dequeue = monotonicNowNs();
-      // Every sequence number missing at the output is a lost frame, whether the
-      // source skipped it or the mailbox overwrote it.
-      n.sequence_gaps += frame->sequence - (n.last_seq ? *n.last_seq + 1 : 0);
-      n.last_seq = frame->sequence;
-
-      // Step mode runs on virtual time, in which a frame is never late.
-      OutputFrame out = compositor.compose(*frame, angulation.validAt(frame->t_capture_ns),
-                                           inputs.drainUntil(frame->t_capture_ns),
-                                           step ? frame->t_capture_ns : t_dequeue);
-      // Step mode runs on virtual time: its latency is the processing time alone.
-      const TimeNs now = monotonicNowNs();
-      FrameRecord& record = out.record;
-      record.t_output_ns = step ? frame->t_capture_ns + (now - t_dequeue) : now;
-      n.latencies_ms.push_back(static_cast<double>(record.t_output_ns - record.t_capture_ns) / kNsPerMs);
-      (record.state == OverlayState::Live ? n.live : record.state == OverlayState::Stale ? n.stale : n.hidden)++;
-      ++n.out;
-      if (p.v4l2_out) p.v4l2_out->submit(out.bgr);      // converts a copy; never waits for the device
-      if (p.display) p.display->show(out.bgr);          // a copy for its present thread
-      if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
-    }
-    p.pacer->stop();
-  }
-
-  const MailboxCounters fc = frames.counters();
-  nlohmann::json summary = p.summary;
-  summary.update({
+// One plane's frames, drops, latency and overlay states.
+nlohmann::json planeSummary(const PlaneLoop& pl) {
+  const MailboxCounters fc = pl.frames.counters();
+  const RunCounters& n = pl.n;
+  return {
       {"frames_in", fc.published},
       {"frames_out", n.out},
       {"dropped", n.sequence_gaps},
@@ -125,24 +102,149 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
                       {"p95", percentile(n.latencies_ms, 0.95)},
                       {"p99", percentile(n.latencies_ms, 0.99)}}},
       {"overlay_states", {{"live", n.live}, {"stale", n.stale}, {"hidden", n.hidden}}},
-      {"angulation_samples", angulation.counters().published},
+      {"angulation_samples", pl.angulation.counters().published},
+  };
+}
+
+}  // namespace
+
+int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>& stop) {
+  const Config& config = options.config;
+  const bool step = p.step_clock != nullptr;
+  const VesselModel& model = *p.world.model;
+  const bool biplane = p.planes.size() > 1;
+
+  EventQueue<MirrorInput> inputs;
+  MirrorController mirror(config.mirror);  // the one mirror every plane shows
+  std::deque<PlaneLoop> planes;
+  for (Plane& plane : p.planes) planes.emplace_back(plane, config, p.world, mirror, step, biplane);
+  PlaneLoop& a = planes.front();
+  PlaneLoop* b = biplane ? &planes[1] : nullptr;
+
+  std::unique_ptr<RegistrationTracker> tracker;
+  if (config.registration.tracking)
+    tracker = std::make_unique<RegistrationTracker>(model, p.world.machine_pose, config.tracker);
+
+  // Created last, once everything that can fail at start-up has started.
+  std::unique_ptr<Recorder> recorder;
+  if (options.record_dir) recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite);
+  std::uint64_t paired = 0;
+  const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);
+  const TimeNs t_start = monotonicNowNs();
+
+  // Composes one plane's frame with this instant's pose and hands it to the plane's sinks.
+  auto output = [&](PlaneLoop& pl, const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                    const Compositor::Geometry& geometry, const TrackedRegistration& registration,
+                    std::optional<std::uint64_t> paired_seq, std::size_t inputs_applied, TimeNs t_dequeue) {
+    OutputFrame out = pl.compositor.compose(frame, angulation, geometry, registration);
+    FrameRecord& record = out.record;
+    record.tracking = tracker != nullptr;
+    record.inputs_applied = inputs_applied;
+    record.paired_seq = paired_seq;
+    // Step mode runs on virtual time: its latency is the processing time alone.
+    const TimeNs now = monotonicNowNs();
+    record.t_output_ns = step ? frame.t_capture_ns + (now - t_dequeue) : now;
+    RunCounters& n = pl.n;
+    n.latencies_ms.push_back(static_cast<double>(record.t_output_ns - record.t_capture_ns) / kNsPerMs);
+    (record.state == OverlayState::Live ? n.live : record.state == OverlayState::Stale ? n.stale : n.hidden)++;
+    ++n.out;
+    if (pl.plane.v4l2_out) pl.plane.v4l2_out->submit(out.bgr);  // converts a copy; never waits for the device
+    if (pl.plane.display) pl.plane.display->show(out.bgr);      // a copy for its present thread
+    if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
+  };
+
+  {
+    // Declared after the mailboxes and sources they feed: joined before those go.
+    std::vector<std::unique_ptr<SourceThread<Timed<Angulation>>>> carm_threads;
+    std::vector<std::unique_ptr<SourceThread<Frame>>> frame_threads;
+    for (PlaneLoop& pl : planes) {
+      carm_threads.push_back(std::make_unique<SourceThread<Timed<Angulation>>>(
+          *pl.plane.angulation, [&pl](Timed<Angulation> s) { pl.angulation.publish(s); }));
+      frame_threads.push_back(std::make_unique<SourceThread<Frame>>(
+          *pl.plane.frames, [&pl](Frame f) { pl.frames.publish(std::move(f)); }, [&pl] { pl.frames.close(); }));
+    }
+    SourceThread<MirrorInput> input_thread(*p.inputs, [&](MirrorInput e) { inputs.publish(e); });
+
+    const auto limit = static_cast<std::uint64_t>(config.run.frames);
+    for (std::uint64_t k = 0; !stop && (limit == 0 || a.n.out < limit); ++k) {
+      // Plane A's frames drive the loop; plane B's newest frame goes with each.
+      std::optional<Frame> fa;
+      if (step) {
+        p.step_clock->advanceTo(p.pacer->origin() + p.step_time(k));
+        fa = a.frames.take();
+        if (!fa && a.frames.closed()) break;
+      } else {
+        fa = a.frames.waitTake(std::chrono::milliseconds(100));
+        if (!fa && a.frames.closed()) break;
+      }
+      std::optional<Frame> fb = b ? b->frames.take() : std::nullopt;
+      if (!fa && !fb) continue;
+      const TimeNs t_dequeue = monotonicNowNs();
+      // Step mode runs on virtual time, in which a frame is never late.
+      auto judge = [&](PlaneLoop& pl, const Frame& f, std::optional<Timed<Angulation>>& angulation) {
+        pl.countSequence(f);
+        angulation = pl.angulation.validAt(f.t_capture_ns);
+        return pl.compositor.judgeGeometry(f, angulation, step ? f.t_capture_ns : t_dequeue);
+      };
+      std::optional<Timed<Angulation>> ang_a, ang_b;
+      Compositor::Geometry geo_a, geo_b;
+      if (fa) geo_a = judge(a, *fa, ang_a);
+      if (fb) geo_b = judge(*b, *fb, ang_b);
+      const bool pair = fa && fb && std::abs(fb->t_capture_ns - fa->t_capture_ns) <= pair_within_ns;
+      paired += pair;
+
+      // The mirror moves by the input stamped up to this instant (plane A's, else B's).
+      std::size_t applied = 0;
+      for (const MirrorInput& e : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns)) {
+        mirror.apply(e);
+        ++applied;
+      }
+
+      std::vector<RegistrationTracker::Shot> shots;
+      if (fa && geo_a.view && geo_a.state == OverlayState::Live) shots.push_back({*fa, *geo_a.view});
+      if (fb && geo_b.view && geo_b.state == OverlayState::Live && (pair || !fa)) shots.push_back({*fb, *geo_b.view});
+      const TrackedRegistration registration = registrationFor(tracker.get(), p.world.machine_pose, shots, step);
+
+      if (fa) output(a, *fa, ang_a, geo_a, registration, pair ? std::optional(fb->sequence) : std::nullopt,
+                     applied, t_dequeue);
+      if (fb) output(*b, *fb, ang_b, geo_b, registration, pair ? std::optional(fa->sequence) : std::nullopt,
+                     fa ? 0 : applied, t_dequeue);
+    }
+    p.pacer->stop();
+  }
+
+  nlohmann::json summary = p.summary;
+  summary.update(planeSummary(a));  // plane A's at the top, as for a single plane
+  summary.update({
       {"mirror_inputs", inputs.counters().published},
       {"mirror_inputs_dropped", inputs.counters().dropped},
       {"pacing", step ? "step" : "realtime"},
       {"wall_s", static_cast<double>(monotonicNowNs() - t_start) / kNsPerS},
       {"stopped_by_signal", stop.load()},
   });
+  if (b) {
+    nlohmann::json per_plane = nlohmann::json::object();
+    for (const PlaneLoop& pl : planes) {
+      per_plane[pl.plane.name] = planeSummary(pl);
+      per_plane[pl.plane.name]["detector"] = {{"width", pl.plane.detector.width},
+                                              {"height", pl.plane.detector.height}};
+    }
+    summary["biplane"] = {{"pair_within_ms", config.biplane.pair_within_ms}, {"paired", paired},
+                          {"planes", per_plane}};
+  }
   if (tracker) summary["registration"] = trackerSummary(*tracker);
   // Every accepted frame presented or superseded before the display's counters are read.
-  if (p.display) p.display->drain(std::chrono::seconds(5));
+  if (a.plane.display) a.plane.display->drain(std::chrono::seconds(5));
   if (!p.devices.empty()) summary["devices"] = devicesJson(p.devices);
-  if (p.renderer) summary["layer"] = layerSummary(*p.renderer);
+  if (a.plane.renderer) summary["layer"] = layerSummary(*a.plane.renderer);
+  if (b && b->plane.renderer) summary["biplane"]["planes"]["B"]["layer"] = layerSummary(*b->plane.renderer);
   if (recorder) {
     recorder->finish(summary);
     spdlog::info("recorded {} frames to {}", recorder->written(), recorder->dir().string());
   }
-  spdlog::info("frames in {}, out {}, dropped {}, latency p50 {:.2f} ms p99 {:.2f} ms", fc.published, n.out,
-               n.sequence_gaps, percentile(n.latencies_ms, 0.5), percentile(n.latencies_ms, 0.99));
+  spdlog::info("frames in {}, out {}, dropped {}, latency p50 {:.2f} ms p99 {:.2f} ms{}", a.frames.counters().published,
+               a.n.out, a.n.sequence_gaps, percentile(a.n.latencies_ms, 0.5), percentile(a.n.latencies_ms, 0.99),
+               b ? fmt::format("; plane B out {}, paired {}", b->n.out, paired) : std::string());
   return 0;
 }
 

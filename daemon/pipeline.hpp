@@ -6,6 +6,7 @@
 #include <atomic>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "core/vessel_model.hpp"
 #include "core/volume.hpp"
@@ -35,10 +36,11 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop);
 
 // A recorded DICOM XA run through the whole pipeline: its frames at their recorded
 // times (or stepped), its per-frame angulation, the model registered from `pose`
-// and tracked per frame, the scripted mirror input. run.frames = 0 plays the run once.
+// and tracked per frame, the scripted mirror input. run.frames = 0 plays the run
+// once. Two runs are a biplane pair (planes A and B, paired by time: pairRuns).
 struct ReplayOptions {
   RunOptions run;
-  std::string dicom_path;
+  std::vector<std::string> dicom_paths;  // plane A's run, then plane B's
   std::optional<VesselModel> model;
   Eigen::Matrix4d pose = Eigen::Matrix4d::Identity();  // model -> patient at the start
   std::string pose_source = "identity";                 // where `pose` came from (summary)

@@ -9,6 +9,11 @@
 
 namespace carmd {
 
+Plane::Plane() = default;
+Plane::~Plane() = default;
+Plane::Plane(Plane&&) noexcept = default;
+Plane& Plane::operator=(Plane&&) noexcept = default;
+
 Pipeline::Pipeline() = default;
 Pipeline::~Pipeline() = default;
 Pipeline::Pipeline(Pipeline&&) noexcept = default;
@@ -30,13 +35,13 @@ nlohmann::json devicesJson(const std::vector<DeviceReport>& devices) {
 
 namespace {
 
-// The composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
-std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(const Config& config) {
-  if (config.v4l2_output.device.empty()) return nullptr;
-  drivers::V4l2OutputOptions out = config.v4l2_output;
-  out.width = config.detector.width;
-  out.height = config.detector.height;
-  out.fps = config.capture.fps;
+// A plane's composited frames as a V4L2 camera (e.g. into v4l2loopback), if configured.
+std::unique_ptr<drivers::V4l2OutputSink> openV4l2Output(drivers::V4l2OutputOptions out, const Detector& detector,
+                                                        double fps) {
+  if (out.device.empty()) return nullptr;
+  out.width = detector.width;
+  out.height = detector.height;
+  out.fps = fps;
   return std::make_unique<drivers::V4l2OutputSink>(out);
 }
 
@@ -54,7 +59,10 @@ PipelineBuilder::PipelineBuilder(const RunOptions& options) : options_(options) 
   // The recording directory is checked before any work and created only once the
   // pipeline runs, so a refusal or a failed start leaves nothing (and no old run lost).
   if (options_.record_dir) Recorder::checkTarget(*options_.record_dir, options_.overwrite);
+  pipeline_.planes.emplace_back().name = "A";
 }
+
+Plane& PipelineBuilder::planeA() { return pipeline_.planes.front(); }
 
 PipelineBuilder& PipelineBuilder::world(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
                                         const VesselModel* spots) {
@@ -73,11 +81,9 @@ PipelineBuilder& PipelineBuilder::world(const VesselModel& model, const Eigen::M
 
 PipelineBuilder& PipelineBuilder::renderer(const Volume& volume, bool automatic_window) {
   const Config& config = options_.config;
-  const auto window = automatic_window ? valueWindow(volume, config.overlay.value_min, config.overlay.value_max)
-                                       : std::pair{0.0, 1.0};  // the phantom holds contrast fractions
-  pipeline_.renderer = std::make_unique<LayerRenderer>(volume, window.first, window.second, config.egl_device);
-  const EglInfo& egl = pipeline_.renderer->eglInfo();
-  spdlog::info("3D layer: {} ({}, EGL {})", egl.gl_renderer, egl.gl_version, egl.platform);
+  volume_ = &volume;
+  window_ = automatic_window ? valueWindow(volume, config.overlay.value_min, config.overlay.value_max)
+                             : std::pair{0.0, 1.0};  // the phantom holds contrast fractions
   return *this;
 }
 
@@ -99,13 +105,24 @@ PipelineBuilder& PipelineBuilder::keep(std::shared_ptr<const void> object) {
 
 PipelineBuilder& PipelineBuilder::frames(std::unique_ptr<Source<Frame>> source,
                                          std::function<TimeNs(std::uint64_t)> step_time) {
-  pipeline_.frames = std::move(source);
+  planeA().frames = std::move(source);
   pipeline_.step_time = std::move(step_time);
   return *this;
 }
 
 PipelineBuilder& PipelineBuilder::angulation(std::unique_ptr<Source<Timed<Angulation>>> source) {
-  pipeline_.angulation = std::move(source);
+  planeA().angulation = std::move(source);
+  return *this;
+}
+
+PipelineBuilder& PipelineBuilder::planeB(const Detector& detector, std::unique_ptr<Source<Frame>> frames,
+                                         std::unique_ptr<Source<Timed<Angulation>>> angulation) {
+  if (pipeline_.planes.size() > 1) throw std::logic_error("planeB: plane B is already set");
+  Plane& b = pipeline_.planes.emplace_back();
+  b.name = "B";
+  b.detector = detector;
+  b.frames = std::move(frames);
+  b.angulation = std::move(angulation);
   return *this;
 }
 
@@ -130,17 +147,30 @@ PipelineBuilder& PipelineBuilder::summary(nlohmann::json about) {
 
 Pipeline PipelineBuilder::build() {
   const Config& config = options_.config;
-  pipeline_.v4l2_out = openV4l2Output(config);
-  if (drivers::V4l2OutputSink* out = pipeline_.v4l2_out.get()) {
-    device({"v4l2_output", [out] { return out->status(); }, [out] {
-              const drivers::OutputCounters oc = out->counters();
-              return nlohmann::json{{"submitted", oc.submitted}, {"written", oc.written},
-                                    {"superseded", oc.superseded}, {"not_ready", oc.not_ready},
-                                    {"rejected", oc.rejected}};
-            }});
+  planeA().detector = config.detector;  // a replay sets the recording's before building
+  const bool biplane = pipeline_.planes.size() > 1;
+  for (Plane& plane : pipeline_.planes) {
+    // Each plane its own layer service: the two views' scenes would supersede each other in one.
+    if (volume_) {
+      plane.renderer = std::make_unique<LayerRenderer>(*volume_, window_.first, window_.second, config.egl_device);
+      const EglInfo& egl = plane.renderer->eglInfo();
+      spdlog::info("3D layer{}: {} ({}, EGL {})", biplane ? " of plane " + plane.name : "", egl.gl_renderer,
+                   egl.gl_version, egl.platform);
+    }
+    const bool a = &plane == &pipeline_.planes.front();
+    plane.v4l2_out = openV4l2Output(a ? config.v4l2_output : config.v4l2_output_b, plane.detector,
+                                    a ? config.capture.fps : config.capture_b.fps);
+    if (drivers::V4l2OutputSink* out = plane.v4l2_out.get()) {
+      device({a ? "v4l2_output" : "v4l2_output_b", [out] { return out->status(); }, [out] {
+                const drivers::OutputCounters oc = out->counters();
+                return nlohmann::json{{"submitted", oc.submitted}, {"written", oc.written},
+                                      {"superseded", oc.superseded}, {"not_ready", oc.not_ready},
+                                      {"rejected", oc.rejected}};
+              }});
+    }
   }
-  pipeline_.display = openDisplaySink(config);
-  if (DisplaySink* display = pipeline_.display.get()) {
+  planeA().display = openDisplaySink(config);
+  if (DisplaySink* display = planeA().display.get()) {
     device({"display", [display] { return display->status(); }, [display] {
               const DisplayCounters dc = display->counters();
               return nlohmann::json{{"accepted", dc.accepted}, {"presented", dc.presented},

@@ -10,6 +10,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/device_status.hpp"
@@ -46,20 +47,34 @@ struct DeviceReport {
 };
 nlohmann::json devicesJson(const std::vector<DeviceReport>& devices);
 
+// One imaging plane: its frames, its C-arm geometry and its outputs. A run has one
+// (plane A) or, on a biplane system, two: A's frames drive the frame loop and B's
+// newest frame is paired with each of A's in time.
+struct Plane {
+  std::string name;  // "A", "B"
+  Detector detector;
+  std::unique_ptr<Source<Frame>> frames;
+  std::unique_ptr<Source<Timed<Angulation>>> angulation;
+  std::unique_ptr<LayerRenderer> renderer;  // this plane's 3D layer (its own EGL context), if any
+  std::unique_ptr<drivers::V4l2OutputSink> v4l2_out;
+  std::unique_ptr<DisplaySink> display;  // plane A's
+  Plane();
+  ~Plane();
+  Plane(Plane&&) noexcept;
+  Plane& operator=(Plane&&) noexcept;
+};
+
 // Everything a run owns, in the order it must be torn down in reverse: what the
-// sources read first, then the pacer they wait on, the sources, the sinks.
+// sources read first, then the pacer they wait on, the planes (sources, layers,
+// sinks), the mirror input.
 struct Pipeline {
   std::vector<std::shared_ptr<const void>> keep;  // the scenario, the recorded run
   PipelineWorld world;
   std::unique_ptr<Pacer> pacer;
   StepClock* step_clock = nullptr;  // the pacer, in step mode
-  std::unique_ptr<LayerRenderer> renderer;
-  std::unique_ptr<Source<Frame>> frames;
-  std::unique_ptr<Source<Timed<Angulation>>> angulation;
+  std::vector<Plane> planes;        // A, then B on a biplane system
   std::unique_ptr<Source<MirrorInput>> inputs;
-  std::function<TimeNs(std::uint64_t)> step_time;  // step mode: when output frame k is due, from the origin
-  std::unique_ptr<drivers::V4l2OutputSink> v4l2_out;
-  std::unique_ptr<DisplaySink> display;
+  std::function<TimeNs(std::uint64_t)> step_time;  // step mode: when plane A's frame k is due, from the origin
   std::vector<DeviceReport> devices;
   nlohmann::json summary;  // what the mode says about itself ("source", the file...)
   Pipeline();
@@ -77,26 +92,36 @@ class PipelineBuilder {
   // `spots`'s, else its centroid) and the stored pose.
   PipelineBuilder& world(const VesselModel& model, const Eigen::Matrix4d& machine_pose,
                          const VesselModel* spots = nullptr);
-  // The 3D layer service for `volume` (automatic value window, or the phantom's
-  // [0, 1]). No usable EGL device is a RenderError before anything is recorded.
+  // A 3D layer service for `volume` in each plane (automatic value window, or the
+  // phantom's [0, 1]); `volume` must outlive build(). No usable EGL device is a
+  // RenderError at build(), before anything is recorded.
   PipelineBuilder& renderer(const Volume& volume, bool automatic_window);
   PipelineBuilder& pacing(bool step);
   Pacer& pacer() { return *pipeline_.pacer; }
   PipelineBuilder& keep(std::shared_ptr<const void> object);
+  // Plane A's frames (on config.detector) and angulation.
   PipelineBuilder& frames(std::unique_ptr<Source<Frame>> source, std::function<TimeNs(std::uint64_t)> step_time = {});
   PipelineBuilder& angulation(std::unique_ptr<Source<Timed<Angulation>>> source);
+  // Plane B of a biplane system: its detector, frames and angulation; its V4L2
+  // output is [biplane.output.v4l2].
+  PipelineBuilder& planeB(const Detector& detector, std::unique_ptr<Source<Frame>> frames,
+                          std::unique_ptr<Source<Timed<Angulation>>> angulation);
   PipelineBuilder& inputs(std::unique_ptr<Source<MirrorInput>> source);
   // The simulator's scripted mirror swing (mirror.* settings) as the mirror input.
   PipelineBuilder& scriptedInputs();
   PipelineBuilder& device(DeviceReport report);
   PipelineBuilder& summary(nlohmann::json about);
-  // Adds the sinks every mode has, the V4L2 output and the display as
-  // configured, and hands the pipeline over.
+  // Adds the 3D layers and the sinks every mode has (each plane's V4L2 output and
+  // plane A's display, as configured) and hands the pipeline over.
   Pipeline build();
 
  private:
+  Plane& planeA();
+
   const RunOptions& options_;
   Pipeline pipeline_;
+  const Volume* volume_ = nullptr;  // the 3D layers'
+  std::pair<double, double> window_{0.0, 1.0};
 };
 
 // Runs a built pipeline until run.frames output frames, the sources end, or

@@ -64,6 +64,20 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
                                                      config.sim.fps, build.pacer()),
                [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
   build.angulation(std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer()));
+  if (config.biplane.enabled) {
+    // Plane B: static at its own angulation, exposed between plane A's frames (as a
+    // biplane system pulses its two tubes in turn) by its own simulator (another noise).
+    sim::FluoroParams fluoro_b = scenario->fluoro->params();
+    fluoro_b.seed += 1;
+    auto fluoro = std::make_shared<sim::FluoroSimulator>(scenario->volume, fluoro_b);
+    build.keep(fluoro);
+    const sim::AngulationTrajectory still{config.angulation_b, config.angulation_b};
+    fluoro->lineIntegrals(makeCarmView(config.angulation_b, config.detector));
+    build.planeB(config.detector,
+                 std::make_unique<sim::SimFrameSource>(*fluoro, still, config.detector, config.sim.fps, build.pacer(),
+                                                       0, frame_period / 2),
+                 std::make_unique<sim::SimAngulationSource>(still, config.carm.update_hz, build.pacer()));
+  }
   build.scriptedInputs();
   build.summary({{"source", "simulator"}});
   Pipeline pipeline = build.build();
@@ -79,36 +93,47 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) build.renderer(*options.volume, true);
   build.pacing(false);
 
-  drivers::V4l2CaptureOptions capture = config.capture;
-  capture.width = config.detector.width;
-  capture.height = config.detector.height;
-  auto frame_source = std::make_unique<drivers::V4l2CaptureSource>(capture);
-  spdlog::info("frames: {}", frame_source->name());
-  const drivers::V4l2CaptureSource* grabber = frame_source.get();
-  build.device({"capture", [grabber] { return grabber->status(); }, [grabber] {
-                  const drivers::CaptureCounters cc = grabber->counters();
-                  return nlohmann::json{{"frames", cc.frames},           {"drops", cc.drops},
-                                        {"corrupt", cc.corrupt},         {"wrong_size", cc.wrong_size},
-                                        {"dequeue_stamped", cc.dequeue_stamped}};
-                }});
-  build.frames(std::move(frame_source));
-
-  std::unique_ptr<drivers::AngulationLinkSource> carm_source;
-  if (config.input.angulation == AngulationInput::Udp) {
-    drivers::UdpAngulationConfig udp = config.udp;
-    udp.link.stale_after_ns = config.carm.staleAfterNs();
-    carm_source = std::make_unique<drivers::UdpAngulationSource>(udp);
-  } else {
-    drivers::SerialAngulationConfig serial = config.serial;
-    serial.link.stale_after_ns = config.carm.staleAfterNs();
-    carm_source = std::make_unique<drivers::SerialAngulationSource>(serial);
-  }
-  const drivers::AngulationLinkSource* carm = carm_source.get();
-  build.device({"angulation", [carm] { return carm->status(); }, [carm] {
-                  const drivers::LinkStatus ls = carm->linkStatus();
-                  return nlohmann::json{{"health", toString(ls.health)}, {"last_rejection", ls.last_rejection}};
-                }});
-  build.angulation(std::move(carm_source));
+  // One plane's grabber and C-arm link (the kind [input] names), reported as devices.
+  auto grabberOf = [&](const drivers::V4l2CaptureOptions& grabber_options, const std::string& role) {
+    drivers::V4l2CaptureOptions capture = grabber_options;
+    capture.width = config.detector.width;
+    capture.height = config.detector.height;
+    auto source = std::make_unique<drivers::V4l2CaptureSource>(capture);
+    spdlog::info("frames ({}): {}", role, source->name());
+    const drivers::V4l2CaptureSource* grabber = source.get();
+    build.device({role, [grabber] { return grabber->status(); }, [grabber] {
+                    const drivers::CaptureCounters cc = grabber->counters();
+                    return nlohmann::json{{"frames", cc.frames},           {"drops", cc.drops},
+                                          {"corrupt", cc.corrupt},         {"wrong_size", cc.wrong_size},
+                                          {"dequeue_stamped", cc.dequeue_stamped}};
+                  }});
+    return source;
+  };
+  auto linkOf = [&](const drivers::UdpAngulationConfig& udp_options,
+                    const drivers::SerialAngulationConfig& serial_options,
+                    const std::string& role) -> std::unique_ptr<drivers::AngulationLinkSource> {
+    std::unique_ptr<drivers::AngulationLinkSource> source;
+    if (config.input.angulation == AngulationInput::Udp) {
+      drivers::UdpAngulationConfig udp = udp_options;
+      udp.link.stale_after_ns = config.carm.staleAfterNs();
+      source = std::make_unique<drivers::UdpAngulationSource>(udp);
+    } else {
+      drivers::SerialAngulationConfig serial = serial_options;
+      serial.link.stale_after_ns = config.carm.staleAfterNs();
+      source = std::make_unique<drivers::SerialAngulationSource>(serial);
+    }
+    const drivers::AngulationLinkSource* carm = source.get();
+    build.device({role, [carm] { return carm->status(); }, [carm] {
+                    const drivers::LinkStatus ls = carm->linkStatus();
+                    return nlohmann::json{{"health", toString(ls.health)}, {"last_rejection", ls.last_rejection}};
+                  }});
+    return source;
+  };
+  build.frames(grabberOf(config.capture, "capture"));
+  build.angulation(linkOf(config.udp, config.serial, "angulation"));
+  if (config.biplane.enabled)
+    build.planeB(config.detector, grabberOf(config.capture_b, "capture_b"),
+                 linkOf(config.udp_b, config.serial_b, "angulation_b"));
 
   if (config.input.mirror == MirrorInputKind::Hid) {
     drivers::HidSourceConfig hc;
@@ -133,33 +158,61 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
 
 int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   RunOptions options = replay.run;
+  if (replay.dicom_paths.empty() || replay.dicom_paths.size() > 2)
+    throw UsageError("replay: give one XA run, or two (a biplane pair: plane A, plane B)");
   PipelineBuilder build(options);
-  drivers::XaRun recorded = drivers::readXaRun(replay.dicom_path);
-  // The run's table move from the pose's reference position (none without one).
-  const Eigen::Vector3d table =
-      drivers::geTableDisplacementLps(recorded.ge_table, replay.table_reference.value_or(recorded.ge_table));
-  for (Angulation& a : recorded.angulation) a.table_mm = table;
-  auto run = std::make_shared<const drivers::XaRun>(std::move(recorded));
+  // Each run's table move from the pose's reference position (plane A's run's
+  // without one): one table under both planes.
+  std::vector<std::shared_ptr<const drivers::XaRun>> runs;
+  std::optional<drivers::GeTablePosition> reference = replay.table_reference;
+  nlohmann::json table_mm = nlohmann::json::array();
+  for (const std::string& path : replay.dicom_paths) {
+    drivers::XaRun recorded = drivers::readXaRun(path);
+    if (!reference) reference = recorded.ge_table;
+    const Eigen::Vector3d table = drivers::geTableDisplacementLps(recorded.ge_table, *reference);
+    for (Angulation& a : recorded.angulation) a.table_mm = table;
+    table_mm.push_back(toJson(table));
+    runs.push_back(std::make_shared<const drivers::XaRun>(std::move(recorded)));
+  }
+  const bool biplane = runs.size() == 2;
   Config& config = options.config;
-  config.detector = run->detector;  // the recording's own geometry, not the configured grabber's
-  config.sim.fluoro.bits = run->frames.front().bits;
+  config.biplane.enabled = biplane;
+  config.detector = runs[0]->detector;  // the recording's own geometry, not the configured grabber's
+  config.sim.fluoro.bits = runs[0]->frames.front().bits;
   if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
 
   build.world(*replay.model, replay.pose);
   if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) build.renderer(*options.volume, true);
   build.pacing(config.run.pacing == Pacing::Step);
   const auto frames = static_cast<std::uint64_t>(config.run.frames);
-  build.frames(std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames),
-               [run](std::uint64_t k) { return drivers::replayTime(*run, k); });
-  build.angulation(std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames));
+  // A biplane pair's runs start as they were acquired (or together; pairRuns).
+  const drivers::RunPairing pairing = biplane ? drivers::pairRuns(*runs[0], *runs[1]) : drivers::RunPairing{};
+  const TimeNs offset_a = std::max<TimeNs>(0, -pairing.b_after_a_ns);
+  const TimeNs offset_b = std::max<TimeNs>(0, pairing.b_after_a_ns);
+  const auto& run = runs[0];
+  build.frames(std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames, offset_a),
+               [run, offset_a](std::uint64_t k) { return offset_a + drivers::replayTime(*run, k); });
+  build.angulation(std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames, offset_a));
+  nlohmann::json about = {{"source", "replay"},
+                          {"file", replay.dicom_paths[0]},
+                          {"run_frames", run->frames.size()},
+                          {"start_pose", replay.pose_source},
+                          {"table_mm", table_mm[0]},
+                          {"soi", replay.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
+                          {"renderer", config.overlay.renderer == OverlayRenderer::Gl && options.volume ? "gl" : "cpu"}};
+  if (biplane) {
+    const auto& b = runs[1];
+    // Plane B's frames are as many as plane A's loop needs: the run once, or looped alongside.
+    build.planeB(b->detector, std::make_unique<drivers::XaReplayFrameSource>(b, build.pacer(), frames, offset_b),
+                 std::make_unique<drivers::XaReplayAngulationSource>(b, build.pacer(), frames, offset_b));
+    about["files"] = replay.dicom_paths;
+    about["image_planes"] = {run->image_plane, b->image_plane};
+    about["pairing"] = pairing.how;
+    about["b_after_a_ms"] = static_cast<double>(pairing.b_after_a_ns) / kNsPerMs;
+    about["table_mm_b"] = table_mm[1];
+  }
   build.scriptedInputs();
-  build.summary({{"source", "replay"},
-                 {"file", replay.dicom_path},
-                 {"run_frames", run->frames.size()},
-                 {"start_pose", replay.pose_source},
-                 {"table_mm", toJson(table)},
-                 {"soi", replay.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
-                 {"renderer", config.overlay.renderer == OverlayRenderer::Gl && options.volume ? "gl" : "cpu"}});
+  build.summary(about);
   Pipeline pipeline = build.build();
   return runPipeline(options, pipeline, stop);
 }

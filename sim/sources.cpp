@@ -26,29 +26,31 @@ Angulation AngulationTrajectory::at(double t_s) const {
 }
 
 SimFrameSource::SimFrameSource(FluoroSimulator& fluoro, AngulationTrajectory trajectory, Detector detector,
-                               double fps, Pacer& pacer, std::uint64_t max_frames)
+                               double fps, Pacer& pacer, std::uint64_t max_frames, TimeNs offset_ns)
     : PacedSource(pacer),
       fluoro_(fluoro),
       trajectory_(std::move(trajectory)),
       detector_(detector),
       period_ns_(periodFromRateNs(fps)),
-      max_frames_(max_frames) {}
+      max_frames_(max_frames),
+      offset_ns_(offset_ns) {}
 
 std::optional<Frame> SimFrameSource::next() {
-  if ((max_frames_ != 0 && sequence_ >= max_frames_) || !waitForTick(sequence_, period_ns_)) {
+  if ((max_frames_ != 0 && sequence_ >= max_frames_) ||
+      !pacer_.waitUntil(tickTime(sequence_, period_ns_) + offset_ns_)) {
     finish();
     return std::nullopt;
   }
   // A grabber that cannot keep up loses frames rather than delivering them late:
   // jump to the newest due tick; the skipped sequence numbers show as gaps.
-  const auto due = static_cast<std::uint64_t>((pacer_.now() - pacer_.origin()) / period_ns_);
+  const auto due = static_cast<std::uint64_t>(std::max<TimeNs>(0, pacer_.now() - pacer_.origin() - offset_ns_) / period_ns_);
   sequence_ = std::max(sequence_, due);
   if (max_frames_ != 0 && sequence_ >= max_frames_) {
     finish();
     return std::nullopt;
   }
   Frame frame;
-  frame.t_capture_ns = tickTime(sequence_, period_ns_);
+  frame.t_capture_ns = tickTime(sequence_, period_ns_) + offset_ns_;
   frame.sequence = sequence_;
   const double t_s = static_cast<double>(frame.t_capture_ns - pacer_.origin()) * 1e-9;
   frame.image = fluoro_.expose(makeCarmView(trajectory_.at(t_s), detector_), sequence_);

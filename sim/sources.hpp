@@ -54,11 +54,13 @@ struct CarmMove {
 
 
 // The frame grabber's twin: fluoroscopy exposed at the trajectory's geometry,
-// stamped like a V4L2 buffer (monotonic capture time, sequence number).
+// stamped like a V4L2 buffer (monotonic capture time, sequence number). Frame k is
+// exposed at offset_ns + k / fps (a biplane system's second plane pulses between
+// the first's frames).
 class SimFrameSource final : public Source<Frame>, private PacedSource {
  public:
   SimFrameSource(FluoroSimulator& fluoro, AngulationTrajectory trajectory, Detector detector, double fps,
-                 Pacer& pacer, std::uint64_t max_frames = 0);
+                 Pacer& pacer, std::uint64_t max_frames = 0, TimeNs offset_ns = 0);
   std::string name() const override { return "sim-fluoro"; }
   std::optional<Frame> next() override;
   void stop() override { pacer_.stop(); }
@@ -69,6 +71,7 @@ class SimFrameSource final : public Source<Frame>, private PacedSource {
   Detector detector_;
   TimeNs period_ns_;
   std::uint64_t max_frames_;
+  TimeNs offset_ns_;
   std::uint64_t sequence_ = 0;
 };
 
