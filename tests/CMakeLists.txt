@@ -34,7 +34,7 @@ target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_rend
 gtest_discover_tests(carmd_render_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS render TIMEOUT 300)
 
 # End-to-end tests drive the real binary.
-add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp)
+add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp)
 target_link_libraries(carmd_e2e_tests PRIVATE carmd_core carmd_sim nlohmann_json::nlohmann_json GTest::gtest_main
                                               ${OpenCV_LIBS})
 target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")

@@ -317,8 +317,7 @@ TEST(Cli, HidDescribeListsTheControlsOfTheSharedDescriptors) {
 TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
   const std::string d = std::string(CARMD_SHARED_DATA) + "/xa-phantom/";
   const std::string model = d + "centerlines.vtk";
-  const auto joint = runCarmd("register --json --model " + model + " --dicom " + d + "IM1.dcm " + d + "IM2.dcm " + d +
-                              "IM5.dcm " + d + "IM8.dcm");
+  const auto joint = registerFourGeViews(d);
   ASSERT_EQ(joint.exit_code, 0) << joint.output;
   const nlohmann::json r = nlohmann::json::parse(joint.output);
   EXPECT_EQ(r["start"], "search");

@@ -18,29 +18,6 @@ using nlohmann::json;
 
 namespace {
 
-Eigen::Vector3d vec3(const json& j) { return {j[0].get<double>(), j[1].get<double>(), j[2].get<double>()}; }
-
-template <int R, int C>
-Eigen::Matrix<double, R, C> matrix(const json& j) {
-  Eigen::Matrix<double, R, C> m;
-  for (int r = 0; r < R; ++r)
-    for (int c = 0; c < C; ++c) m(r, c) = j[r][c].get<double>();
-  return m;
-}
-
-CarmView viewOf(const json& rec) {
-  Angulation a;
-  a.primary_deg = rec["angulation"]["primary_deg"];
-  a.secondary_deg = rec["angulation"]["secondary_deg"];
-  a.sid_mm = rec["angulation"]["sid_mm"];
-  a.sod_mm = rec["angulation"]["sod_mm"];
-  a.table_mm = vec3(rec["angulation"]["table_mm"]);
-  const json& d = rec["detector"];
-  Detector det{d["width"], d["height"], d["pixel_spacing_mm"][0], d["pixel_spacing_mm"][1],
-               d["principal_point"][0], d["principal_point"][1]};
-  return makeCarmView(a, det);
-}
-
 // Where the simulator draws the aneurysm: centroid of its line integrals, traced
 // by the simulator's own rays (source to detector pixel), not through P.
 Eigen::Vector2d drawnCentroid(const CarmView& view, const Eigen::Vector3d& center, double radius) {
