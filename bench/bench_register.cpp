@@ -36,6 +36,7 @@
 #include "core/stats.hpp"
 #include "daemon/register.hpp"
 #include "drivers/xa_run.hpp"
+#include "registration/global_search.hpp"
 #include "registration/refine.hpp"
 #include "registration/tracker.hpp"
 #include "registration/vessel_features.hpp"
@@ -120,6 +121,7 @@ struct CaseResult {
   std::string reason;
   std::vector<ViewFit> fits;
   std::optional<double> reached_mtre;  // of the pose the solver reached, before the gate's verdict
+  bool searched = false;               // the refinement was refused and the local search ran
 };
 
 struct SimWorld {
@@ -170,7 +172,10 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
     std::vector<RegistrationView> views;
     for (const SimFrame& f : frames) views.push_back(f.view);
     const auto t0 = Clock::now();  // the copies above are not the refinement
-    const RefineResult r = refineViews(w.scenario.model, views, start.pose);
+    // What the tracker does: refine, and where the gate refuses, search nearby.
+    bool searched = false;
+    const RefineResult r = recoverNear(w.scenario.model, views, start.pose, {}, &searched);
+    c.searched = searched;
     c.refine_ms = msSince(t0);
     const Eigen::Matrix4d& pose = r.record.pose;
     c.status = r.record.status;
@@ -222,8 +227,12 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
                       {"success_rate", n > 0 ? json(static_cast<double>(ok) / n) : json(nullptr)}};
   }
   std::vector<double> success_mtre, warm, cold;
-  int ok = 0, weak = 0, failed = 0, accepted_off = 0, accepted_wrong = 0;
+  int ok = 0, weak = 0, failed = 0, accepted_off = 0, accepted_wrong = 0, searched = 0, recovered = 0;
+  std::vector<double> search_ms;
   for (const CaseResult& c : cases) {
+    searched += c.searched;
+    if (c.searched) search_ms.push_back(c.refine_ms);
+    recovered += c.searched && c.status != RegistrationStatus::Failed;
     if (succeeded(c)) success_mtre.push_back(c.final_mtre);
     if (c.status != RegistrationStatus::Failed) {
       accepted_off += c.final_mtre >= kSuccessMm;
@@ -247,6 +256,9 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
             {"mean_final_mtre_mm", success_mtre.empty() ? json(nullptr) : json(mean_success / static_cast<double>(success_mtre.size()))},
             {"median_final_mtre_mm", success_mtre.empty() ? json(nullptr) : json(median(success_mtre))}}},
           {"status", {{"ok", ok}, {"weak", weak}, {"failed", failed}}},
+          // Refused refinements searched nearby (recoverNear), and those then accepted.
+          // (their time, refinement and search, is in warm_refine_ms too).
+          {"local_search", {{"searched", searched}, {"accepted", recovered}, {"ms", quantilesJson(search_ms)}}},
           // Poses called good that are not: over the success threshold, and clearly wrong.
           {"accepted_over_success_mm", accepted_off},
           {"accepted_wrong", accepted_wrong},

@@ -164,6 +164,23 @@ class InPlaneChamfer {
   cv::Mat map_;
 };
 
+// R turned by every grid rotation (axis-angle components multiples of step_deg)
+// within max_deg of identity: a local neighbourhood, R itself first.
+std::vector<Eigen::Matrix3d> rotationsAround(const Eigen::Matrix3d& R, double max_deg, double step_deg) {
+  std::vector<Eigen::Matrix3d> out;
+  const int n = static_cast<int>(std::floor(max_deg / step_deg));
+  for (int i = -n; i <= n; ++i)
+    for (int j = -n; j <= n; ++j)
+      for (int k = -n; k <= n; ++k) {
+        const Eigen::Vector3d w = Eigen::Vector3d(i, j, k) * step_deg * std::numbers::pi / 180.0;
+        if (w.norm() * 180.0 / std::numbers::pi > max_deg + 1e-9) continue;
+        const double angle = w.norm();
+        out.push_back(angle > 0 ? Eigen::Matrix3d(Eigen::AngleAxisd(angle, w / angle) * R) : R);
+      }
+  std::stable_partition(out.begin(), out.end(), [&](const Eigen::Matrix3d& m) { return m.isApprox(R); });
+  return out;
+}
+
 double angleBetweenDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
   return Eigen::AngleAxisd(a.transpose() * b).angle() * 180.0 / std::numbers::pi;
 }
@@ -191,8 +208,10 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
 
   const std::vector<Eigen::Vector3d> pts = strided(model, search.max_points);
   const Eigen::Vector3d model_centroid = model.centroid();
-  out.centroid_lps = triangulateVesselCentroid(views);
-  if (views.size() == 1 && refine.depth_anchor_pose) {
+  out.centroid_lps = search.around_pose ? Eigen::Vector3d(search.around_pose->topLeftCorner<3, 3>() * model_centroid +
+                                                          search.around_pose->topRightCorner<3, 1>())
+                                        : triangulateVesselCentroid(views);
+  if (views.size() == 1 && refine.depth_anchor_pose && !search.around_pose) {
     // One view and a pose that knows the depth (the machine pose): the centroid goes
     // on the same ray, at the depth that pose gives the model's centroid.
     const CarmView& v = views[0].view;
@@ -218,8 +237,9 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   const std::optional<InPlaneChamfer> chamfer =
       views.size() == 1 ? std::optional<InPlaneChamfer>(std::in_place, views[0], coarsest, search.truncate_px)
                         : std::nullopt;
-  for (const Eigen::Matrix3d& R : uniformRotations(search.rotation_samples, search.seed))
-  {
+  for (const Eigen::Matrix3d& R : search.around_pose ? rotationsAround(search.around_pose->topLeftCorner<3, 3>(),
+                                                                       search.around_deg, search.around_step_deg)
+                                                     : uniformRotations(search.rotation_samples, search.seed)) {
     const Eigen::Matrix4d T = poseAbout(R, model_centroid, out.centroid_lps);
     if (chamfer) {
       // One view: every orientation gets its best shift in the detector plane (depth
@@ -236,10 +256,12 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   // is only loosely held: the object sits within a few cm of the isocentre, and a
   // table move shifts it (IM8 alone needs ~30 mm of freedom).
   RefineParams base = refine;
-  if (!refine.depth_anchor_pose) base.depth_sigma_mm = std::max(refine.depth_sigma_mm, search.free_depth_sigma_mm);
+  if (search.around_pose && !base.depth_anchor_pose) base.depth_anchor_pose = search.around_pose;
+  if (!base.depth_anchor_pose) base.depth_sigma_mm = std::max(refine.depth_sigma_mm, search.free_depth_sigma_mm);
   // Candidates are refined without the quality gate: a wrong orientation is told
   // apart by its score, not refused early.
   RefineParams ungated = base;
+  ungated.support_px = 0.0;  // every point pulls while the candidates are far from the answer
   ungated.weak_inlier_fraction = 0.0;
   ungated.min_local_coverage = -1.0;
   ungated.max_chance_inlier_fraction = 1.0;
@@ -263,8 +285,10 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   // The best candidates, each at least two sample spacings from a better one, so
   // the refinements explore different basins.
   std::vector<const Scored*> picked;
-  const double spacing_deg = std::cbrt(8 * std::numbers::pi * std::numbers::pi / search.rotation_samples) * 180.0 /
-                             std::numbers::pi;
+  const double spacing_deg =
+      search.around_pose ? search.around_step_deg
+                         : std::cbrt(8 * std::numbers::pi * std::numbers::pi / search.rotation_samples) * 180.0 /
+                               std::numbers::pi;
   for (size_t i = 0; i < shifted; ++i) {
     if (static_cast<int>(picked.size()) >= search.candidates) break;
     const bool distinct = std::none_of(picked.begin(), picked.end(), [&](const Scored* s) {
@@ -353,6 +377,30 @@ GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const Re
     return joint;
   }
   return joint;
+}
+
+GlobalSearchParams localSearchParams(const Eigen::Matrix4d& around) {
+  GlobalSearchParams p;
+  p.around_pose = around;
+  p.shifted_candidates = 40;
+  p.candidates = 6;
+  p.polish_rounds = 1;
+  return p;
+}
+
+RefineResult recoverNear(const VesselModel& model, std::span<const RegistrationView> views,
+                         const Eigen::Matrix4d& start, const RefineParams& refine, bool* searched) {
+  RefineResult r = refineViews(model, views, start, refine);
+  if (searched) *searched = false;
+  if (r.record.status != RegistrationStatus::Failed) return r;
+  // A frame that cannot confirm any pose cannot be searched either. (A diverged
+  // refinement reports no fits: it is searched.)
+  for (const ViewFit& f : r.views)
+    if (f.chance_inlier_fraction > refine.max_chance_inlier_fraction) return r;
+  if (searched) *searched = true;
+  GlobalSearchResult local = globalPoseSearch(model, views, localSearchParams(start), refine);
+  if (local.best.record.status == RegistrationStatus::Failed) return r;
+  return std::move(local.best);
 }
 
 }  // namespace carmd

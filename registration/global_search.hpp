@@ -6,6 +6,7 @@
 // refined jointly. See docs/registration.md.
 #include <Eigen/Core>
 #include <cstdint>
+#include <optional>
 #include <span>
 
 #include "core/vessel_model.hpp"
@@ -23,7 +24,16 @@ struct GlobalSearchParams {
   int polish_rounds = 3;
   double free_depth_sigma_mm = 30.0;  // depth prior when refine.depth_anchor_pose does not hold the depth
   std::uint32_t seed = 1;       // the sample set is deterministic
+  // A local search (recovery near a pose, recoverNear): the orientations of a grid
+  // of around_step_deg about each axis within around_deg of around_pose's, the model
+  // centroid where around_pose puts it (its depth held there), instead of all of SO(3).
+  std::optional<Eigen::Matrix4d> around_pose;
+  double around_deg = 9.0;
+  double around_step_deg = 3.0;
 };
+
+// The local search's defaults: a few hundred orientations, fewer candidates.
+GlobalSearchParams localSearchParams(const Eigen::Matrix4d& around);
 
 struct GlobalSearchResult {
   RefineResult best;               // the refined best candidate (its record.pose is the answer)
@@ -41,5 +51,12 @@ struct GlobalSearchResult {
 // model), polishes it, and refines it with the caller's checks.
 GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
                                     const GlobalSearchParams& search = {}, const RefineParams& refine = {});
+
+// Refinement from `start`; where the gate refuses where it ends (typically a start
+// far off on a partly filled frame, the fit caught in a wrong basin), a local search
+// around `start` (localSearchParams), whose answer passes the same gate. `searched`
+// says whether the search ran.
+RefineResult recoverNear(const VesselModel& model, std::span<const RegistrationView> views,
+                         const Eigen::Matrix4d& start, const RefineParams& refine = {}, bool* searched = nullptr);
 
 }  // namespace carmd

@@ -519,6 +519,32 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
     iterations += last.iterations;
     if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);
   }
+  // Visibility gating: once the pose is close, model points with no centreline
+  // within support_px (unfilled, washed-in or missing segments) stop pulling; the
+  // finest level is solved again on the supported points alone.
+  if (params.support_px > 0.0) {
+    std::vector<std::vector<Eigen::Vector3d>> supported(views.size());
+    std::vector<LevelTerm> terms;
+    bool enough = true;
+    size_t in_field = 0, kept = 0;
+    for (size_t i = 0; i < views.size(); ++i) {
+      const PaddedMap& full = *levels[i][finest];
+      for (const Eigen::Vector3d& p : pointsInField(pts, centre, views[i], angle_axis, translation)) {
+        const Eigen::Vector2d px = views[i].view.project(corrected(p, centre, angle_axis, translation));
+        if (full.evaluate(px.x(), px.y()) / full.scale < params.support_px) supported[i].push_back(p);
+        ++in_field;
+      }
+      kept += supported[i].size();
+      enough = enough && supported[i].size() >= min_points / 2;
+      terms.push_back({&supported[i], &views[i].view, &full});
+    }
+    // Where (nearly) every point has support, that solve was this one.
+    if (enough && static_cast<double>(kept) < params.support_resolve_below * static_cast<double>(in_field)) {
+      last = solveLevel(terms, centre, depth_axis, depth_offset_mm, params, false, angle_axis, translation);
+      iterations += last.iterations;
+      if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);
+    }
+  }
 
   const double rot_deg = Eigen::Vector3d(angle_axis[0], angle_axis[1], angle_axis[2]).norm() * 180.0 / std::numbers::pi;
   const double trans_mm = Eigen::Vector3d(translation[0], translation[1], translation[2]).norm();

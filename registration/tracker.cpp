@@ -1,5 +1,7 @@
 #include "registration/tracker.hpp"
 
+#include "registration/global_search.hpp"
+
 #include <Eigen/Geometry>
 #include <cmath>
 #include <numbers>
@@ -104,7 +106,9 @@ RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Mat
   views = static_cast<int>(filled.size());
   if (filled.empty()) return {};
   // One plane: the depth prior holds the depth. Two planes at an angle observe it.
-  RegistrationRecord rec = refineViews(model_, filled, start, params_.refine).record;
+  // A refused refinement is retried by a local search around the last pose.
+  RegistrationRecord rec = params_.recover ? recoverNear(model_, filled, start, params_.refine).record
+                                           : refineViews(model_, filled, start, params_.refine).record;
   rec.t_frame_ns = job.t_capture_ns;
   refine_ms = msBetween(t0, monotonicNowNs());
   if (rec.status == RegistrationStatus::Ok || rec.status == RegistrationStatus::Weak) {

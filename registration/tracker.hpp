@@ -44,6 +44,10 @@ struct TrackerParams {
   // registration: treated as failed.
   double max_from_machine_deg = 15.0;
   double max_from_machine_mm = 30.0;
+  // A refinement the gate refuses is retried by a local search around the last pose
+  // (recoverNear: a few hundred orientations at their best in-plane shift, ~0.1-0.3 s
+  // on the worker; the frame path never waits).
+  bool recover = true;
 
   // The configured part ([registration]).
   template <class V>
@@ -53,6 +57,7 @@ struct TrackerParams {
     v.field("max_from_machine_deg", max_from_machine_deg,
             "an accepted pose further from the machine pose than this is a drift: rejected", Range{0, 90});
     v.field("max_from_machine_mm", max_from_machine_mm, "", Range{0, 500});
+    v.field("recover", recover, "a refused refinement is retried by a local search around the last pose");
   }
 };
 

@@ -14,6 +14,7 @@
 
 #include "bench/bench_register.hpp"
 #include "daemon/register.hpp"
+#include "registration/global_search.hpp"
 #include "registration/refine.hpp"
 #include "registration/vessel_features.hpp"
 #include "registration/vtk_centerlines.hpp"
@@ -373,6 +374,45 @@ TEST(RegistrationGate, PartialFillIsToldFromAWrongPose) {
     }
   }
   EXPECT_GE(partial, 1) << "no front exercised the partial-fill verdict";
+}
+
+// Starts 16-23 mm off on clean, missing-segment and distractor frames: where the
+// plain refinement is refused (it stopped in a wrong basin), the local search
+// around the start finds the pose; whatever it accepts is near the truth.
+TEST(LocalSearch, RecoversStartsThePlainRefinementLoses) {
+  const sim::Scenario scenario = sim::buildScenario(sim::ScenarioParams{}, Eigen::Vector3d::Zero());
+  const CarmView view = makeCarmView(Angulation{30, 15, 1000, 750}, Detector::centered(512, 512, 0.3));
+  const std::vector<Eigen::Vector3d> targets = sim::targetPoints(scenario.model, 30.0);
+  sim::Rng rng(11);
+  int refused = 0, recovered = 0;
+  for (const sim::FrameCondition condition :
+       {sim::FrameCondition::Clean, sim::FrameCondition::Missing, sim::FrameCondition::Distractor})
+    for (std::uint64_t variant = 0; variant < 3; ++variant) {
+      const sim::ConditionFrames frames = sim::makeConditionFrames(scenario, condition, 100 + variant);
+      const RegistrationView rv{view, computeFeatureMaps(frames.expose(view, 1))};
+      for (int k = 0; k < 8; ++k) {
+        const sim::Perturbation start =
+            sim::perturbationWithTargetError(rng, targets, 16.0 + k, {}, std::array{view.u, view.v});
+        const RefineResult plain = refineViews(scenario.model, std::span(&rv, 1), start.pose);
+        bool searched = false;
+        const RefineResult r = recoverNear(scenario.model, std::span(&rv, 1), start.pose, {}, &searched);
+        EXPECT_EQ(searched, plain.record.status == RegistrationStatus::Failed);
+        const double error = sim::meanTargetError(targets, r.record.pose);
+        if (r.record.status != RegistrationStatus::Failed) {
+          EXPECT_LT(error, 5.0) << sim::toString(condition) << ": a pose " << error << " mm off accepted ("
+                                << r.record.reason << ")";
+        } else {
+          EXPECT_EQ(r.record.pose, start.pose);  // refused: the start stays
+        }
+        if (searched) {
+          ++refused;
+          recovered += r.record.status != RegistrationStatus::Failed && error < 2.0;
+        }
+      }
+    }
+  std::cout << "[ local search ] " << recovered << " of " << refused << " refused starts recovered\n";
+  ASSERT_GE(refused, 5) << "too few refused starts to exercise the search";
+  EXPECT_GE(recovered, refused * 2 / 3);
 }
 
 TEST(BenchRegister, MissingDataDirectoryIsSkippedWithAReason) {
