@@ -122,6 +122,7 @@ struct CaseResult {
   std::vector<ViewFit> fits;
   std::optional<double> reached_mtre;  // of the pose the solver reached, before the gate's verdict
   bool searched = false;               // the refinement was refused and the local search ran
+  double search_ms = 0.0;              // ... its time (not in refine_ms)
 };
 
 struct SimWorld {
@@ -172,11 +173,17 @@ std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vecto
     std::vector<RegistrationView> views;
     for (const SimFrame& f : frames) views.push_back(f.view);
     const auto t0 = Clock::now();  // the copies above are not the refinement
-    // What the tracker does: refine, and where the gate refuses, search nearby.
-    bool searched = false;
-    const RefineResult r = recoverNear(w.scenario.model, views, start.pose, {}, &searched);
-    c.searched = searched;
+    // What the tracker does (recoverNear), in its two steps, timed apart: refine, and
+    // where the gate refuses, search nearby.
+    RefineResult r = refineViews(w.scenario.model, views, start.pose);
     c.refine_ms = msSince(t0);
+    if (searchable(r)) {
+      c.searched = true;
+      const auto t1 = Clock::now();
+      RefineResult found = searchNear(w.scenario.model, views, start.pose);
+      c.search_ms = msSince(t1);
+      if (found.record.status != RegistrationStatus::Failed) r = std::move(found);
+    }
     const Eigen::Matrix4d& pose = r.record.pose;
     c.status = r.record.status;
     c.reason = r.record.reason;
@@ -231,7 +238,7 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
   std::vector<double> search_ms;
   for (const CaseResult& c : cases) {
     searched += c.searched;
-    if (c.searched) search_ms.push_back(c.refine_ms);
+    if (c.searched) search_ms.push_back(c.search_ms);
     recovered += c.searched && c.status != RegistrationStatus::Failed;
     if (succeeded(c)) success_mtre.push_back(c.final_mtre);
     if (c.status != RegistrationStatus::Failed) {
@@ -257,7 +264,7 @@ json caseStatsJson(const std::vector<CaseResult>& cases, const std::vector<doubl
             {"median_final_mtre_mm", success_mtre.empty() ? json(nullptr) : json(median(success_mtre))}}},
           {"status", {{"ok", ok}, {"weak", weak}, {"failed", failed}}},
           // Refused refinements searched nearby (recoverNear), and those then accepted.
-          // (their time, refinement and search, is in warm_refine_ms too).
+          // (warm_refine_ms is the refinement alone, the search's time is here).
           {"local_search", {{"searched", searched}, {"accepted", recovered}, {"ms", quantilesJson(search_ms)}}},
           // Poses called good that are not: over the success threshold, and clearly wrong.
           {"accepted_over_success_mm", accepted_off},

@@ -388,19 +388,27 @@ GlobalSearchParams localSearchParams(const Eigen::Matrix4d& around) {
   return p;
 }
 
+bool searchable(const RefineResult& refused, const RefineParams& refine) {
+  if (refused.record.status != RegistrationStatus::Failed) return false;
+  // (A diverged refinement reports no fits: it is searched.)
+  for (const ViewFit& f : refused.views)
+    if (f.chance_inlier_fraction > refine.max_chance_inlier_fraction) return false;
+  return true;
+}
+
+RefineResult searchNear(const VesselModel& model, std::span<const RegistrationView> views,
+                        const Eigen::Matrix4d& start, const RefineParams& refine) {
+  return globalPoseSearch(model, views, localSearchParams(start), refine).best;
+}
+
 RefineResult recoverNear(const VesselModel& model, std::span<const RegistrationView> views,
                          const Eigen::Matrix4d& start, const RefineParams& refine, bool* searched) {
   RefineResult r = refineViews(model, views, start, refine);
   if (searched) *searched = false;
-  if (r.record.status != RegistrationStatus::Failed) return r;
-  // A frame that cannot confirm any pose cannot be searched either. (A diverged
-  // refinement reports no fits: it is searched.)
-  for (const ViewFit& f : r.views)
-    if (f.chance_inlier_fraction > refine.max_chance_inlier_fraction) return r;
+  if (!searchable(r, refine)) return r;
   if (searched) *searched = true;
-  GlobalSearchResult local = globalPoseSearch(model, views, localSearchParams(start), refine);
-  if (local.best.record.status == RegistrationStatus::Failed) return r;
-  return std::move(local.best);
+  RefineResult found = searchNear(model, views, start, refine);
+  return found.record.status == RegistrationStatus::Failed ? r : found;
 }
 
 }  // namespace carmd

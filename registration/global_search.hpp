@@ -52,6 +52,13 @@ struct GlobalSearchResult {
 GlobalSearchResult globalPoseSearch(const VesselModel& model, std::span<const RegistrationView> views,
                                     const GlobalSearchParams& search = {}, const RefineParams& refine = {});
 
+// Whether a refused refinement is worth a local search: not where the frame cannot
+// confirm any pose (its centreline mostly noise).
+bool searchable(const RefineResult& refused, const RefineParams& refine = {});
+// The local search around `start` (localSearchParams), its answer through the gate.
+RefineResult searchNear(const VesselModel& model, std::span<const RegistrationView> views,
+                        const Eigen::Matrix4d& start, const RefineParams& refine = {});
+
 // Refinement from `start`; where the gate refuses where it ends (typically a start
 // far off on a partly filled frame, the fit caught in a wrong basin), a local search
 // around `start` (localSearchParams), whose answer passes the same gate. `searched`

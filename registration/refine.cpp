@@ -540,7 +540,9 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
     }
     // Where (nearly) every point has support, that solve was this one.
     if (enough && static_cast<double>(kept) < params.support_resolve_below * static_cast<double>(in_field)) {
-      last = solveLevel(terms, centre, depth_axis, depth_offset_mm, params, false, angle_axis, translation);
+      RefineParams resolve = params;  // the pose is close: a few iterations finish it
+      resolve.max_iterations_per_level = std::min(params.max_iterations_per_level, params.support_iterations);
+      last = solveLevel(terms, centre, depth_axis, depth_offset_mm, resolve, false, angle_axis, translation);
       iterations += last.iterations;
       if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);
     }

@@ -41,6 +41,7 @@ struct RefineParams {
   // (missing segments) and 0.73 -> 0.48 mm (wash-in); clean frames unchanged.
   double support_px = 5.0;
   double support_resolve_below = 0.9;  // ... only when fewer than this fraction of the points have support
+  int support_iterations = 10;         // ... in at most this many iterations
   // Depth prior, used only when the views' beams are within parallel_views_deg of
   // each other (always for a single view). A single view sees a shift along the
   // central ray only as a ~0.13 % per mm change of magnification, so without a prior
