@@ -319,6 +319,17 @@ ViewFit fitOf(const std::vector<Eigen::Vector3d>& in_field, const Eigen::Vector3
 // frame's grid of field samples. The band within coverage_px is drawn at full
 // resolution; "local" (within local_px) is read from a quarter-resolution
 // distance map of the drawn model, which is plenty for a 25 px radius.
+}  // namespace
+
+double chanceInlierFraction(const FeatureMaps& maps, double inlier_px) {
+  if (maps.field_samples.empty() || maps.distance.empty()) return 0.0;
+  int near = 0;
+  for (const cv::Point& p : maps.field_samples) near += maps.distance[0].at<double>(p) < inlier_px;
+  return static_cast<double>(near) / static_cast<double>(maps.field_samples.size());
+}
+
+namespace {
+
 void addImageSide(const VesselModel& model, const Eigen::Matrix4d& pose, const RegistrationView& rv,
                   const RefineParams& params, ViewFit& fit) {
   const FeatureMaps& maps = rv.maps;
@@ -361,9 +372,8 @@ void addImageSide(const VesselModel& model, const Eigen::Matrix4d& pose, const R
       local_covered += b;
     }
   }
-  int near = 0, field_band = 0, field_local = 0, field_local_band = 0;
+  int field_band = 0, field_local = 0, field_local_band = 0;
   for (const cv::Point& p : maps.field_samples) {
-    near += maps.distance[0].at<double>(p) < params.inlier_px;
     const bool b = inBand(p);
     field_band += b;
     if (isLocal(p)) {
@@ -376,7 +386,7 @@ void addImageSide(const VesselModel& model, const Eigen::Matrix4d& pose, const R
   fit.coverage = ratio(covered, fit.centreline_px);
   fit.local_coverage = ratio(local_covered, local);
   const int samples = static_cast<int>(maps.field_samples.size());
-  fit.chance_inlier_fraction = ratio(near, samples);
+  fit.chance_inlier_fraction = chanceInlierFraction(maps, params.inlier_px);
   fit.chance_coverage = ratio(field_band, samples);
   fit.chance_local_coverage = ratio(field_local_band, field_local);
 }

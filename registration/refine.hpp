@@ -105,6 +105,10 @@ struct ViewFit {
   int centreline_px = 0;
 };
 
+// What a random pose gets on this frame: the fraction of the field within
+// inlier_px of a centreline (above max_chance_inlier_fraction: it cannot confirm a pose).
+double chanceInlierFraction(const FeatureMaps& maps, double inlier_px);
+
 // The image side above chance: the local coverage chance-corrected, 0 at what a
 // random pose gets, 1 when the model explains every strong vessel pixel near it.
 double coverageGain(const ViewFit& fit);

@@ -103,6 +103,15 @@ RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Mat
     FeatureMaps maps = computeFeatureMaps(plane.image, params_.features);
     if (maps.vessel_fraction >= params_.min_vessel_fraction) filled.push_back({plane.view, std::move(maps)});
   }
+  // Of several planes, one whose frame cannot confirm any pose (its centreline mostly
+  // noise) is left out, so the other registers alone; a plane alone stays, to say why.
+  if (filled.size() > 1) {
+    std::vector<RegistrationView> confirmable;
+    for (RegistrationView& rv : filled)
+      if (chanceInlierFraction(rv.maps, params_.refine.inlier_px) <= params_.refine.max_chance_inlier_fraction)
+        confirmable.push_back(std::move(rv));
+    if (!confirmable.empty()) filled = std::move(confirmable);
+  }
   views = static_cast<int>(filled.size());
   if (filled.empty()) return {};
   // One plane: the depth prior holds the depth. Two planes at an angle observe it.

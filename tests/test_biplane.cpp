@@ -149,14 +149,17 @@ TEST(Biplane, ARecordedPairReplaysWithBothPlanesRegisteredJointly) {
     EXPECT_EQ(a["registration"]["pose"], b["registration"]["pose"]);
     const Eigen::Vector3d centre = vec3(a["soi_model_mm"]);
     const Eigen::Matrix4d pose = matrix<4, 4>(a["registration"]["pose"]);
-    // Measured: 0.42-0.57 deg and 0.29-0.41 mm from the four-view pose.
+    // Measured on both planes: 0.42-0.57 deg and 0.29-0.41 mm from the four-view
+    // pose; on IM5's frame alone (the first instant) 1.3 mm: one view, depth held.
+    const bool joint = a["registration"]["attempt"]["views"] == 2;
     EXPECT_LT(rotationDeg(pose, four_view), 1.0) << k;
-    EXPECT_LT(mtre(pose, four_view, centre), 1.0) << k;
-    if (a["registration"]["status"] == "ok" && a["registration"]["attempt"]["views"] == 2) ++joint_ok;
+    EXPECT_LT(mtre(pose, four_view, centre), joint ? 1.0 : 2.0) << k;
+    if (a["registration"]["status"] == "ok" && joint) ++joint_ok;
   }
-  // IM1's first frame is mostly noise: that instant cannot confirm a pose (and says so).
-  EXPECT_EQ(by_plane["A"][0]["registration"]["status"], "failed");
-  EXPECT_NE(by_plane["A"][0]["registration"]["reason"].get<std::string>().find("cannot confirm"), std::string::npos);
+  // IM1's first frame is mostly noise and cannot confirm a pose: that instant is
+  // registered on IM5's frame alone; every other instant on both.
+  EXPECT_EQ(by_plane["A"][0]["registration"]["status"], "ok") << by_plane["A"][0]["registration"];
+  EXPECT_EQ(by_plane["A"][0]["registration"]["attempt"]["views"], 1);
   EXPECT_EQ(joint_ok, 13);
   fs::remove_all(dir);
 }
