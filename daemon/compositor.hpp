@@ -70,8 +70,6 @@ class Compositor {
   OutputFrame compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                       const Geometry& geometry, const TrackedRegistration& registration);
 
-  const Detector& detector() const { return detector_; }
-
  private:
   // What the 3D layer step drew.
   struct LayerOutcome {
