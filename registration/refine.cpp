@@ -269,7 +269,7 @@ LevelResult solveLevel(const std::vector<LevelTerm>& terms, const Eigen::Vector3
 
   ceres::Solver::Options options;
   options.linear_solver_type = ceres::DENSE_QR;
-  options.max_num_iterations = params.max_iterations_per_level;
+  options.max_num_iterations = scale < 1.0 ? params.max_iterations_per_level : params.finest_max_iterations;
   // Coarse levels only need to bring the pose into the fine level's basin.
   if (scale < 1.0) options.function_tolerance = params.coarse_function_tolerance;
   options.logging_type = ceres::SILENT;
@@ -552,6 +552,7 @@ RefineResult refineViews(const VesselModel& model, std::span<const RegistrationV
     if (enough && static_cast<double>(kept) < params.support_resolve_below * static_cast<double>(in_field)) {
       RefineParams resolve = params;  // the pose is close: a few iterations finish it
       resolve.max_iterations_per_level = std::min(params.max_iterations_per_level, params.support_iterations);
+      resolve.finest_max_iterations = std::min(params.finest_max_iterations, params.support_iterations);
       last = solveLevel(terms, centre, depth_axis, depth_offset_mm, resolve, false, angle_axis, translation);
       iterations += last.iterations;
       if (!last.usable) return failed(initial_pose, "did not converge: " + last.message);

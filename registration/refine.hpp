@@ -25,15 +25,21 @@ struct RegistrationView {
 struct RefineParams {
   int max_points = 400;              // model points used (evenly strided subsample)
   int max_iterations_per_level = 50;
+  // The full-resolution level's: its narrow kernel converges slowly (on the GE pair
+  // IM1+IM5, 2 of 60 full-resolution solves needed more than 50 iterations).
+  int finest_max_iterations = 100;
   bool translation_first = true;            // coarsest level: shift alone before the full 6-DoF solve
   bool translation_only = false;            // solve the shift alone at every level (a search's inner step)
   int finest_level = 0;                     // stop after this pyramid level (0 = full resolution)
   double coarse_function_tolerance = 1e-4;  // relative cost change that ends a coarse level (fine: 1e-6)
-  double loss_scale_px = 3.0;        // Cauchy scale, full-res px (scaled per level), coarse levels
-  // The full-resolution level's: tighter, so vessels the frame lacks (unfilled,
-  // washed in) stop pulling once the pose is close; the coarse levels keep the
-  // wider kernel for the capture range.
-  double fine_loss_scale_px = 1.5;
+  // Cauchy scales, full-res px (scaled per level). Narrow, so vessels the frame lacks
+  // (unfilled, washed in) pull little at any level: with 3.0 (coarse) and 1.5 (full
+  // resolution), refining from the true pose on wash-in frames ended up to 2.9 mm
+  // off, and bench success from <= 10 mm / 5 deg was 97 % (missing segments) and 80 %
+  // (wash-in); with 1.5 and 1.0, 100 % and 95 %, clean and noisy frames unchanged.
+  // (The global search's candidates keep a wide kernel of their own.)
+  double loss_scale_px = 1.5;        // coarse levels
+  double fine_loss_scale_px = 1.0;   // the full-resolution level
   // Visibility gating (0: off): after the finest level, the points with no
   // centreline within this distance (full-res px) are left out and the finest level
   // is solved again on the rest, so unfilled segments stop pulling. Refining from
@@ -41,7 +47,7 @@ struct RefineParams {
   // (missing segments) and 0.73 -> 0.48 mm (wash-in); clean frames unchanged.
   double support_px = 5.0;
   double support_resolve_below = 0.9;  // ... only when fewer than this fraction of the points have support
-  int support_iterations = 10;         // ... in at most this many iterations
+  int support_iterations = 25;         // ... in at most this many iterations (narrow kernels converge slowly)
   // Depth prior, used only when the views' beams are within parallel_views_deg of
   // each other (always for a single view). A single view sees a shift along the
   // central ray only as a ~0.13 % per mm change of magnification, so without a prior
@@ -71,10 +77,12 @@ struct RefineParams {
   // Partial fill (contrast washing in, segments not yet filled): fewer model points
   // than weak_inlier_fraction on vessels, but the vessels the frame shows near the
   // model explained almost entirely (chance-corrected coverage >= partial_min_coverage
-  // in every view): Weak, "partial fill", not Failed. On simulated wash-in and
-  // missing-segment frames these poses were all within 5 mm mTRE, most within 2 mm.
-  double partial_inlier_fraction = 0.3;
-  double partial_min_coverage = 0.95;
+  // in every view): Weak, "partial fill", not Failed. A front a quarter of the way
+  // down the tree leaves 22-30 % of the points on vessels (chance ~1 %). On the
+  // bench's wash-in and missing-segment frames no pose so accepted was 5 mm off;
+  // at 0.95 coverage a few were (5-7 mm, coverage 0.95-0.96).
+  double partial_inlier_fraction = 0.2;
+  double partial_min_coverage = 0.97;
   double ok_inlier_fraction = 0.6;   // real centerline models are rarely all visible
   double ok_mean_inlier_px = 1.0;
   double weak_inlier_fraction = 0.4;

@@ -323,11 +323,17 @@ TEST(Cli, RegisterTheGePhantomJointlyThenReplayARunFromThatPose) {
   EXPECT_EQ(r["start"], "search");
   EXPECT_NE(r["status"], "failed") << r["reason"];
   ASSERT_EQ(r["views"].size(), 4u);
+  // The joint refinement lowers the views' residual together; one view may give a
+  // little (the search's start can come from one view searched alone, e.g. IM1 at
+  // 0.40 mm while the others are at 0.9-1.1 mm; jointly 0.53 and 0.66-0.84).
+  double initial_sum = 0.0, final_sum = 0.0;
   for (const auto& v : r["views"]) {
-    // Measured 0.49-0.65 mm (mean over in-field model points, at the isocentre).
+    // Measured 0.44-0.65 mm (mean over in-field model points, at the isocentre).
     EXPECT_LT(v["final"]["mean_mm_isocentre"].get<double>(), 0.8) << v;
-    EXPECT_LT(v["final"]["mean_mm_detector"].get<double>(), v["initial"]["mean_mm_detector"].get<double>()) << v;
+    initial_sum += v["initial"]["mean_mm_detector"].get<double>();
+    final_sum += v["final"]["mean_mm_detector"].get<double>();
   }
+  EXPECT_LT(final_sum, initial_sum) << r["views"];
   const fs::path dir = freshDir("cli-register");
   fs::create_directories(dir);
   const fs::path pose = dir / "pose.json";

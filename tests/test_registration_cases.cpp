@@ -348,9 +348,9 @@ TEST(BenchRegister, QuickRunRecoversSmallStartsOnCleanFrames) {
 // Contrast washing in: poses 6 mm off (in the detector plane, what the image does
 // see) are refused at every front; the true pose is accepted once the tree is
 // mostly filled (as partial fill where much of the model still has no contrast).
-// Measured when written: the truth has 15 % / 22 % inliers at fronts 0.35 / 0.5 and
-// is refused there (the last accepted or the machine pose stays); at 0.55 and 0.6
-// (31 %, 37 %) it is accepted as partial fill; from 0.65 on as weak or ok.
+// Measured when written: the truth has 15 % inliers at front 0.35 and is refused
+// there (the last accepted or the machine pose stays); from 22 % (front 0.5) to
+// 37 % (0.6) it is accepted as partial fill; from 0.65 on as weak or ok.
 TEST(RegistrationGate, PartialFillIsToldFromAWrongPose) {
   const sim::Scenario scenario = sim::buildScenario(sim::ScenarioParams{}, Eigen::Vector3d::Zero());
   const CarmView view = makeCarmView(Angulation{30, 15, 1000, 750}, Detector::centered(512, 512, 0.3));
@@ -374,6 +374,30 @@ TEST(RegistrationGate, PartialFillIsToldFromAWrongPose) {
     }
   }
   EXPECT_GE(partial, 1) << "no front exercised the partial-fill verdict";
+}
+
+// Refining from the true pose on wash-in frames (a quarter to half of the tree
+// filled, four views): the unfilled model points must not pull the pose away.
+// Measured when written: median 0.47 mm, worst 2.1 mm of the 20 frames; with the
+// earlier, wider kernels (Cauchy 3 / 1.5 px) median 0.82 mm, worst 8.7 mm.
+TEST(RegistrationCases, UnfilledPointsDoNotPullTheTruePoseAway) {
+  const sim::Scenario scenario = sim::buildScenario(sim::ScenarioParams{}, Eigen::Vector3d::Zero());
+  const std::vector<Eigen::Vector3d> targets = sim::targetPoints(scenario.model, 30.0);
+  std::vector<double> reached;
+  for (const double front : {0.55, 0.6, 0.65, 0.7, 0.75}) {
+    const sim::ConditionFrames frames = sim::washinFrames(scenario, front);
+    for (const auto& [primary, secondary] : {std::pair{0.0, 0.0}, {30.0, 15.0}, {-35.0, 25.0}, {55.0, -20.0}}) {
+      const CarmView view = makeCarmView(Angulation{primary, secondary, 1000, 750}, Detector::centered(512, 512, 0.3));
+      const RegistrationView rv{view, computeFeatureMaps(frames.expose(view, 1))};
+      const RefineResult r = refineViews(scenario.model, std::span(&rv, 1), Eigen::Matrix4d::Identity());
+      ASSERT_TRUE(r.reached_pose) << "front " << front << ", view " << primary << "/" << secondary << ": "
+                                  << r.record.reason;
+      reached.push_back(sim::meanTargetError(targets, *r.reached_pose));
+      EXPECT_LT(reached.back(), 3.0) << "front " << front << ", view " << primary << "/" << secondary;
+    }
+  }
+  std::sort(reached.begin(), reached.end());
+  EXPECT_LT(reached[reached.size() / 2], 0.6);
 }
 
 // Starts 16-23 mm off on clean, missing-segment and distractor frames: where the
