@@ -35,6 +35,7 @@ find_package(DCMTK REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(HIDAPI REQUIRED IMPORTED_TARGET hidapi-hidraw)
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
+pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)  # sd_notify, the journal
 
 # Where the shared real data lives (tests read it, never copy it).
 set(CARMD_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH "shared real data")
@@ -46,6 +47,7 @@ add_subdirectory(registration)
 add_subdirectory(render)
 add_subdirectory(daemon)
 add_subdirectory(bench)
+add_subdirectory(deploy)
 
 if(BUILD_TESTING)
   find_package(GTest REQUIRED)

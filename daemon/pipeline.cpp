@@ -19,6 +19,7 @@
 #include "daemon/compositor.hpp"
 #include "daemon/pipeline_builder.hpp"
 #include "daemon/recorder.hpp"
+#include "daemon/service_notifier.hpp"
 #include "drivers/v4l2_output.hpp"
 #include "registration/tracker.hpp"
 
@@ -108,6 +109,12 @@ nlohmann::json planeSummary(const PlaneLoop& pl) {
 
 }  // namespace
 
+// The service's one-line state (systemd STATUS=, `systemctl status`).
+static std::string serviceStatus(std::uint64_t frames_out, const FrameRecord& record) {
+  return fmt::format("{} frames out; overlay {}; registration {}", frames_out, toString(record.state),
+                     toString(record.registration.shown.status));
+}
+
 int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>& stop) {
   const Config& config = options.config;
   const bool step = p.step_clock != nullptr;
@@ -131,6 +138,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   std::uint64_t paired = 0;
   const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);
   const TimeNs t_start = monotonicNowNs();
+  ServiceNotifier service;  // systemd: READY=1, STATUS=, WATCHDOG=1 (a no-op elsewhere)
 
   // Composes one plane's frame with this instant's pose and hands it to the plane's sinks.
   auto output = [&](PlaneLoop& pl, const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
@@ -150,6 +158,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     ++n.out;
     if (pl.plane.v4l2_out) pl.plane.v4l2_out->submit(out.bgr);  // converts a copy; never waits for the device
     if (pl.plane.display) pl.plane.display->show(out.bgr);      // a copy for its present thread
+    if (&pl == &a) service.frameOut(now, serviceStatus(a.n.out, record));
     if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
   };
 
@@ -167,6 +176,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
 
     const auto limit = static_cast<std::uint64_t>(config.run.frames);
     for (std::uint64_t k = 0; !stop && (limit == 0 || a.n.out < limit); ++k) {
+      service.loopAlive(monotonicNowNs());  // every turn, frame or no signal: a hung loop stops the pings
       // Plane A's frames drive the loop; plane B's newest frame goes with each.
       std::optional<Frame> fa;
       if (step) {
@@ -213,6 +223,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     p.pacer->stop();
   }
 
+  service.stopping(fmt::format("stopping after {} frames", a.n.out));
   nlohmann::json summary = p.summary;
   summary.update(planeSummary(a));  // plane A's at the top, as for a single plane
   summary.update({

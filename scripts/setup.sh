@@ -14,8 +14,11 @@ packages=(
   libegl-dev libgl-dev libopengl-dev libgles-dev libegl-mesa0 libgl1-mesa-dri
   # display sinks: an X11 window (Xvfb in the tests) and DRM/KMS + GBM fullscreen
   libx11-dev libgbm-dev libdrm-dev xvfb
-  # daemon plumbing
-  libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev
+  # daemon plumbing; libsystemd for sd_notify and the journal
+  libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev libsystemd-dev
+  # the service and its package: systemd-analyze checks the unit, cpack's
+  # dpkg-shlibdeps (dpkg-dev) finds the package's dependencies and needs `file`
+  systemd dpkg-dev file
   # DICOM; zlib for MetaImage/NRRD/NIfTI compressed volumes
   libdcmtk-dev zlib1g-dev
   libnifti2-dev  # NIfTI-1/NIfTI-2 volumes (drivers/volume_nifti.cpp); pulls libniftiio-dev's headers

@@ -34,7 +34,7 @@ target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_rend
 gtest_discover_tests(carmd_render_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS render TIMEOUT 300)
 
 # End-to-end tests drive the real binary.
-add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp)
+add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp test_service.cpp)
 target_link_libraries(carmd_e2e_tests PRIVATE carmd_core carmd_sim nlohmann_json::nlohmann_json GTest::gtest_main
                                               ${OpenCV_LIBS})
 target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
@@ -140,3 +140,9 @@ target_link_libraries(carmd_registration_gate_tests PRIVATE carmd_daemon carmd_r
                                                             GTest::gtest_main)
 target_compile_definitions(carmd_registration_gate_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_registration_gate_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit TIMEOUT 600)
+
+# The appliance: the unit (systemd-analyze verify and security), the .deb CPack
+# builds, and its sysusers/tmpfiles files applied to an empty root.
+add_test(NAME deploy_package
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/deploy/test_deploy.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
+set_tests_properties(deploy_package PROPERTIES LABELS unit SKIP_RETURN_CODE 77 TIMEOUT 600)
