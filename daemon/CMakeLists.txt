@@ -9,6 +9,7 @@ add_library(carmd_daemon
   commands.cpp
   register.cpp
   service_notifier.cpp
+  journal.cpp
 )
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers

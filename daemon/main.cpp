@@ -16,6 +16,7 @@
 #include "bench/bench_render.hpp"
 #include "core/error.hpp"
 #include "daemon/commands.hpp"
+#include "daemon/journal.hpp"
 #include "daemon/register.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
@@ -234,7 +235,13 @@ int main(int argc, char** argv) {
     const int rc = app.exit(e);
     return rc == 0 ? 0 : 2;
   }
-  spdlog::set_default_logger(spdlog::stderr_color_mt("carmd"));
+  // Under systemd with stderr on the journal: journald entries with priorities
+  // and fields (daemon/journal.hpp); otherwise coloured lines on stderr.
+  if (stderrIsJournal()) {
+    spdlog::set_default_logger(std::make_shared<spdlog::logger>("carmd", makeJournalSink()));
+  } else {
+    spdlog::set_default_logger(spdlog::stderr_color_mt("carmd"));
+  }
   spdlog::set_level(spdlog::level::from_str(log_level));
 
   try {

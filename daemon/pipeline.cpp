@@ -19,6 +19,7 @@
 #include "daemon/compositor.hpp"
 #include "daemon/pipeline_builder.hpp"
 #include "daemon/recorder.hpp"
+#include "daemon/journal.hpp"
 #include "daemon/service_notifier.hpp"
 #include "drivers/v4l2_output.hpp"
 #include "registration/tracker.hpp"
@@ -109,6 +110,30 @@ nlohmann::json planeSummary(const PlaneLoop& pl) {
 
 }  // namespace
 
+// Every device's state change logged once, as it is seen (journald: with the
+// device's fields); the first look logs each device's initial state.
+class DeviceWatch {
+ public:
+  explicit DeviceWatch(const std::vector<DeviceReport>& devices)
+      : devices_(devices), seen_(devices.size(), ~std::uint64_t{0}) {}
+  // At most every 100 ms unless `now` (the run's end: the last states are logged).
+  void poll(TimeNs now_ns, bool now = false) {
+    if (!now && last_ns_ != 0 && now_ns - last_ns_ < 100 * kNsPerMs) return;
+    last_ns_ = now_ns;
+    for (size_t i = 0; i < devices_.size(); ++i) {
+      const DeviceStatus s = devices_[i].status();
+      if (s.transitions == seen_[i]) continue;
+      seen_[i] = s.transitions;
+      logDeviceState(devices_[i].role, s);
+    }
+  }
+
+ private:
+  const std::vector<DeviceReport>& devices_;
+  std::vector<std::uint64_t> seen_;
+  TimeNs last_ns_ = 0;
+};
+
 // The service's one-line state (systemd STATUS=, `systemctl status`).
 static std::string serviceStatus(std::uint64_t frames_out, const FrameRecord& record) {
   return fmt::format("{} frames out; overlay {}; registration {}", frames_out, toString(record.state),
@@ -139,6 +164,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);
   const TimeNs t_start = monotonicNowNs();
   ServiceNotifier service;  // systemd: READY=1, STATUS=, WATCHDOG=1 (a no-op elsewhere)
+  DeviceWatch device_watch(p.devices);
 
   // Composes one plane's frame with this instant's pose and hands it to the plane's sinks.
   auto output = [&](PlaneLoop& pl, const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
@@ -177,6 +203,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     const auto limit = static_cast<std::uint64_t>(config.run.frames);
     for (std::uint64_t k = 0; !stop && (limit == 0 || a.n.out < limit); ++k) {
       service.loopAlive(monotonicNowNs());  // every turn, frame or no signal: a hung loop stops the pings
+      device_watch.poll(monotonicNowNs());
       // Plane A's frames drive the loop; plane B's newest frame goes with each.
       std::optional<Frame> fa;
       if (step) {
@@ -224,6 +251,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   }
 
   service.stopping(fmt::format("stopping after {} frames", a.n.out));
+  device_watch.poll(monotonicNowNs(), true);
   nlohmann::json summary = p.summary;
   summary.update(planeSummary(a));  // plane A's at the top, as for a single plane
   summary.update({

@@ -425,6 +425,10 @@ TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
   ASSERT_EQ(shown.exit_code, 0) << shown.output;
   const nlohmann::json s = readJson(dir / "summary.json");
   EXPECT_EQ(s["devices"]["display"]["state"], "running") << s["devices"]["display"];
+  // Its state changes are logged (on the journal with CARMD_* fields), the last at the run's end.
+  EXPECT_NE(shown.output.find("device display " + s["devices"]["display"]["device"].get<std::string>() + ": running"),
+            std::string::npos)
+      << shown.output;
   EXPECT_EQ(s["devices"]["display"]["accepted"].get<int>(), 10) << s["devices"]["display"];
   EXPECT_GE(s["devices"]["display"]["presented"].get<int>(), 1) << s["devices"]["display"];
   // The run drains the display before its summary: every frame was presented or

@@ -9,6 +9,8 @@
 #include <atomic>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <string>
 #include <thread>
 #include <vector>
@@ -104,6 +106,28 @@ TEST(Service, NotifiesReadyWatchdogAndStoppingInOrder) {
   EXPECT_EQ(stopping_at, messages.size() - 1) << "a notification after STOPPING=1";
   // The recording the frames went to is complete (SIGTERM would end the same way).
   EXPECT_EQ(readJsonl(dir / "rec" / "frames.jsonl").size(), 20u);
+  fs::remove_all(dir);
+}
+
+// With stderr on the journal (JOURNAL_STREAM naming stderr's device and inode, as
+// systemd sets it) the log goes to journald instead; with a JOURNAL_STREAM that is
+// not stderr it stays there.
+TEST(Service, LogsToTheJournalOnlyWhenStderrIsTheJournalStream) {
+  const fs::path dir = freshDir("service-journal");
+  fs::create_directories(dir);
+  const fs::path err = dir / "stderr.txt";
+  const std::string run = std::string(CARMD_BIN) + " run --sim --set run.frames=3 --set 'run.pacing=\"step\"'";
+  const auto logged = [&](const std::string& stream) {
+    writeFile(err, "");
+    const std::string cmd = "JOURNAL_STREAM=" + stream + " " + run + " >/dev/null 2>" + err.string();
+    EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+    std::ifstream in(err);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  const std::string journal = logged("$(stat -L -c %d:%i " + err.string() + ")");
+  EXPECT_EQ(journal.find("frames in 3, out 3"), std::string::npos) << journal;
+  const std::string other = logged("1:2");
+  EXPECT_NE(other.find("frames in 3, out 3"), std::string::npos) << other;
   fs::remove_all(dir);
 }
 
