@@ -19,8 +19,9 @@ bool stderrIsJournal();
 // The sink main() installs when stderrIsJournal().
 std::shared_ptr<spdlog::sinks::sink> makeJournalSink();
 
-// One line for a device's new state ("device capture /dev/video0: lost (ENODEV ...)"),
-// warn when it is not running, with the structured fields above on the journal.
+// One line for a device's new state ("device capture /dev/video0: lost (ENODEV ...)"):
+// info while opening, running or stopped, warn otherwise; on the journal with the
+// structured fields above.
 void logDeviceState(const std::string& role, const DeviceStatus& status);
 
 }  // namespace carmd

@@ -108,8 +108,6 @@ nlohmann::json planeSummary(const PlaneLoop& pl) {
   };
 }
 
-}  // namespace
-
 // Every device's state change logged once, as it is seen (journald: with the
 // device's fields); the first look logs each device's initial state.
 class DeviceWatch {
@@ -135,10 +133,12 @@ class DeviceWatch {
 };
 
 // The service's one-line state (systemd STATUS=, `systemctl status`).
-static std::string serviceStatus(std::uint64_t frames_out, const FrameRecord& record) {
+std::string serviceStatus(std::uint64_t frames_out, const FrameRecord& record) {
   return fmt::format("{} frames out; overlay {}; registration {}", frames_out, toString(record.state),
                      toString(record.registration.shown.status));
 }
+
+}  // namespace
 
 int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>& stop) {
   const Config& config = options.config;
@@ -184,7 +184,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     ++n.out;
     if (pl.plane.v4l2_out) pl.plane.v4l2_out->submit(out.bgr);  // converts a copy; never waits for the device
     if (pl.plane.display) pl.plane.display->show(out.bgr);      // a copy for its present thread
-    if (&pl == &a) service.frameOut(now, serviceStatus(a.n.out, record));
+    if (&pl == &a && service.statusDue(now)) service.frameOut(now, serviceStatus(a.n.out, record));
     if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
   };
 
@@ -202,8 +202,9 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
 
     const auto limit = static_cast<std::uint64_t>(config.run.frames);
     for (std::uint64_t k = 0; !stop && (limit == 0 || a.n.out < limit); ++k) {
-      service.loopAlive(monotonicNowNs());  // every turn, frame or no signal: a hung loop stops the pings
-      device_watch.poll(monotonicNowNs());
+      const TimeNs t_turn = monotonicNowNs();
+      service.loopAlive(t_turn);  // every turn, frame or no signal: a hung loop stops the pings
+      device_watch.poll(t_turn);
       // Plane A's frames drive the loop; plane B's newest frame goes with each.
       std::optional<Frame> fa;
       if (step) {

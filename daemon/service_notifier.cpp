@@ -27,18 +27,12 @@ void ServiceNotifier::loopAlive(TimeNs now_ns) {
 }
 
 void ServiceNotifier::frameOut(TimeNs now_ns, const std::string& status) {
-  if (!active_) return;
-  if (!ready_) {
-    ready_ = true;
-    last_status_ = status;
-    last_status_ns_ = now_ns;
-    send("READY=1\nSTATUS=" + status);
-    return;
-  }
-  if (status == last_status_ || now_ns - last_status_ns_ < kNsPerS) return;
+  if (!statusDue(now_ns) || (ready_ && status == last_status_)) return;
+  const bool first = !ready_;
+  ready_ = true;
   last_status_ = status;
   last_status_ns_ = now_ns;
-  send("STATUS=" + status);
+  send((first ? "READY=1\nSTATUS=" : "STATUS=") + status);
 }
 
 void ServiceNotifier::stopping(const std::string& status) {

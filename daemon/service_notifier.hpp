@@ -4,7 +4,7 @@
 // changes (at most once a second), WATCHDOG=1 from the loop itself, so a hung
 // frame loop stops the pings and systemd restarts the service (WatchdogSec=), and
 // STOPPING=1 on the way out. Outside systemd (no NOTIFY_SOCKET) every call is a
-// no-op costing one branch.
+// no-op costing one branch, and the frame loop never formats a status.
 #include <cstdint>
 #include <string>
 
@@ -18,13 +18,15 @@ class ServiceNotifier {
   ServiceNotifier();
 
   bool active() const { return active_; }
-  // The watchdog interval systemd asked for (0: none).
-  std::uint64_t watchdogUsec() const { return watchdog_usec_; }
 
   // One turn of the frame loop, with or without a frame (no signal is a handled
   // state): pings the watchdog at least every half interval.
   void loopAlive(TimeNs now_ns);
-  // A frame went out: the first sends READY=1 with `status`.
+  // Whether a frame out now would send a status (READY=1 with the first; then at
+  // most once a second): the caller formats `status` for frameOut only then.
+  bool statusDue(TimeNs now_ns) const { return active_ && (!ready_ || now_ns - last_status_ns_ >= kNsPerS); }
+  // A frame went out (call when statusDue): the first sends READY=1 with `status`,
+  // later ones STATUS= when it changed.
   void frameOut(TimeNs now_ns, const std::string& status);
   void stopping(const std::string& status);
 

@@ -301,8 +301,8 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   RefineParams wide = ungated;
   wide.max_rotation_deg = std::max(refine.max_rotation_deg, 4 * spacing_deg);
   wide.max_translation_mm = std::max(refine.max_translation_mm, 60.0);
-  wide.loss_scale_px = search.candidate_loss_scale_px;
-  wide.fine_loss_scale_px = search.candidate_loss_scale_px;
+  wide.loss_scale_px = search.candidate_loss_scale_px.value_or(refine.loss_scale_px);
+  wide.fine_loss_scale_px = wide.loss_scale_px;
   // Both directions: the model's distance to the centrelines (0..1 of the
   // truncation) plus the part of the vessels near it the model leaves unexplained.
   const auto fitScore = [&](const RefineResult& r) {
@@ -386,7 +386,7 @@ GlobalSearchParams localSearchParams(const Eigen::Matrix4d& around) {
   p.shifted_candidates = 40;
   p.candidates = 6;
   p.polish_rounds = 1;
-  p.candidate_loss_scale_px = RefineParams{}.loss_scale_px;  // near the start: the refinement's own kernel
+  p.candidate_loss_scale_px.reset();  // near the start: the refinement's own kernel
   return p;
 }
 

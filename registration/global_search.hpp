@@ -23,8 +23,9 @@ struct GlobalSearchParams {
   double polish_deg = 4.0;      // the winner is turned this much about each axis and refined again
   int polish_rounds = 3;
   // The candidates' Cauchy scale (full-res px) on every level: they start far from
-  // the answer, so the wide kernel of a refinement's coarse levels is kept throughout.
-  double candidate_loss_scale_px = 3.0;
+  // the answer, so a wide kernel is kept throughout. Unset: the refinement's own
+  // coarse-level scale (the local search, whose candidates start near).
+  std::optional<double> candidate_loss_scale_px = 3.0;
   double free_depth_sigma_mm = 30.0;  // depth prior when refine.depth_anchor_pose does not hold the depth
   std::uint32_t seed = 1;       // the sample set is deterministic
   // A local search (recovery near a pose, recoverNear): the orientations of a grid
