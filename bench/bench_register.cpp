@@ -33,6 +33,7 @@
 #include "bench/itk_peer.hpp"
 #endif
 #include "core/error.hpp"
+#include "core/progress.hpp"
 #include "core/stats.hpp"
 #include "daemon/register.hpp"
 #include "drivers/xa_run.hpp"
@@ -156,10 +157,12 @@ SimFrame exposeFrame(const sim::ConditionFrames& source, const SimWorld& w, size
 // A set of one frame is the tracking path (one view, translation in the detector
 // plane); a larger set is refined jointly (3D translation).
 std::vector<CaseResult> runCases(const SimWorld& w, const std::vector<std::vector<SimFrame>>& frame_sets, int cases,
-                                 std::uint64_t seed) {
+                                 std::uint64_t seed, const std::string& condition) {
   sim::Rng rng(seed);
   std::vector<CaseResult> out;
+  Progress progress("bench register: " + condition, cases);
   for (int i = 0; i < cases; ++i) {
+    progress.set(i, "case " + std::to_string(i + 1) + " of " + std::to_string(cases));
     const std::vector<SimFrame>& frames = frame_sets[static_cast<size_t>(i / kBins) % frame_sets.size()];
     const double requested = (i % kBins + rng.uniform()) * kBinMm;
     std::optional<std::array<Eigen::Vector3d, 2>> plane;
@@ -446,7 +449,8 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
     }
     const double frames_ms = msSince(t_condition);
     const std::vector<CaseResult> results =
-        runCases(w, single, cases, sim::mixSeed(o.seed, 0xCA5E0000ull + static_cast<std::uint64_t>(condition)));
+        runCases(w, single, cases, sim::mixSeed(o.seed, 0xCA5E0000ull + static_cast<std::uint64_t>(condition)),
+                 sim::toString(condition));
     if (cases_out) {
       std::ostream& out = *cases_out;
       for (const CaseResult& c : results) {
@@ -484,7 +488,8 @@ json simulatedPart(const BenchRegisterOptions& o, int cases, std::vector<double>
 
     if (!joint_frames.empty()) {
       const std::vector<CaseResult> joint_results =
-          runCases(w, {joint_frames}, std::max(kBins, cases / 2), sim::mixSeed(o.seed, 0x101E7ull));
+          runCases(w, {joint_frames}, std::max(kBins, cases / 2), sim::mixSeed(o.seed, 0x101E7ull),
+                   std::string(sim::toString(condition)) + ", joint");
       std::vector<double> joint_features;
       for (const SimFrame& f : joint_frames) joint_features.push_back(f.features_ms);
       joint = caseStatsJson(joint_results, joint_features);

@@ -5,6 +5,7 @@ add_library(carmd_core
   time.cpp
   pacer.cpp
   device_status.cpp
+  progress.cpp
 )
 target_include_directories(carmd_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(carmd_core PUBLIC Eigen3::Eigen Threads::Threads)

@@ -95,6 +95,9 @@ class MirrorController {
   explicit MirrorController(MirrorState initial = {}, MirrorLimits limits = {});
 
   void apply(const MirrorInput& input);
+  // The overlay's switches as a surface sets them (HID input toggles them by apply).
+  void setEncoding(DepthEncoding encoding) { state_.encoding = encoding; }
+  void setRoi(bool enabled) { state_.roi_enabled = enabled; }
   const MirrorState& state() const { return state_; }
 
   // Mirror centre on its orbit about `soi` for this view.

@@ -14,6 +14,7 @@ namespace carmd {
 template <class T>
 class Source {
  public:
+  using value_type = T;
   virtual ~Source() = default;
   virtual std::string name() const = 0;
   // Blocks until the next value; empty at the end of the stream or after stop().

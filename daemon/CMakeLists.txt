@@ -10,11 +10,29 @@ add_library(carmd_daemon
   register.cpp
   service_notifier.cpp
   journal.cpp
+  live_status.cpp
+  live_control.cpp
+  preview.cpp
+  status_api.cpp
+  http_server.cpp
+  progress_printer.cpp
+  ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp
 )
+# The web page, built into the binary.
+set(CARMD_WEB_FILES index.html app.js style.css)
+list(TRANSFORM CARMD_WEB_FILES PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/web/ OUTPUT_VARIABLE CARMD_WEB_PATHS)
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp
+  COMMAND ${CMAKE_COMMAND} "-DFILES=${CARMD_WEB_FILES}" -DDIR=${CMAKE_CURRENT_SOURCE_DIR}/web
+          -DOUT=${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp -P ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
+  DEPENDS ${CARMD_WEB_PATHS} ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
+  COMMENT "Embedding the web page"
+  VERBATIM)
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers
          spdlog::spdlog tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json ${OpenCV_LIBS}
-  PRIVATE PkgConfig::SYSTEMD)
+  PRIVATE PkgConfig::SYSTEMD PkgConfig::HTTPLIB)
+target_compile_definitions(carmd_daemon PRIVATE CARMD_VERSION="${PROJECT_VERSION}")
 
 # The binary also carries the `carmd bench` subcommands (bench/, built after daemon/).
 add_executable(carmd main.cpp)

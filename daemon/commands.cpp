@@ -28,6 +28,8 @@
 #include "sim/phantom.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
+#include "daemon/http_server.hpp"
+#include "daemon/live.hpp"
 
 namespace carmd {
 namespace {
@@ -65,8 +67,20 @@ std::vector<std::pair<std::string, std::string>> overridesFrom(const RunFlags& f
 
 }  // namespace
 
+// The surfaces of a run: its Live state and, when [http] is on, the server that
+// shows it; made before the long start-up work, so that work is seen too.
+struct Surfaces {
+  explicit Surfaces(const Config& config) : live(config) {
+    if (config.http.enabled) http.emplace(config.http, live);
+  }
+  Live live;
+  std::optional<HttpServer> http;  // declared after `live`: stopped before it goes
+};
+
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   RunOptions options{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  Surfaces surfaces(options.config);
+  options.live = &surfaces.live;
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) options.volume = readVolume(*flags.volume_path);
   return flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
@@ -77,6 +91,8 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
                   const std::atomic<bool>& stop) {
   ReplayOptions replay;
   replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  Surfaces surfaces(replay.run.config);
+  replay.run.live = &surfaces.live;
   replay.dicom_paths = dicom_paths;
   replay.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path);

@@ -164,6 +164,12 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   r.view = geometry.view;
   r.state = geometry.state;
   r.reason = geometry.reason;
+  // Switched off by the room: the frame alone (registration goes on, so the
+  // overlay comes back with a current pose).
+  if (!config_.overlay.enabled) {
+    r.state = OverlayState::Hidden;
+    r.reason = "overlay switched off";
+  }
   r.registration = registration;
   r.soi_model_mm = soi_;
   r.soi_mm = transformPoint(r.registration.shown.pose, soi_);
@@ -172,7 +178,9 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   r.settings = drawSettings();
 
   greyToBgr(frame.image, config_.overlay.window, config_.overlay.level, out.bgr);
-  const LayerOutcome layer = drawLayer(out.bgr, geometry, r.registration.shown.pose, r.mirror);
+  Geometry drawn = geometry;
+  drawn.state = r.state;
+  const LayerOutcome layer = drawLayer(out.bgr, drawn, r.registration.shown.pose, r.mirror);
   r.layer = layer.record;
   r.annotations = drawAnnotations(out.bgr, r, layer);
   return out;

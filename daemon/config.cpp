@@ -57,6 +57,7 @@ OptionList describe(Config& c) {
   v.section("biplane.output.v4l2").fields(c.v4l2_output_b);
   v.section("render").field("egl_device", c.egl_device,
                             "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works", Range{-1, 64});
+  v.section("http", "the status and control API and its web page (docs/http-api.md)").fields(c.http);
   return v;
 }
 

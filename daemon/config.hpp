@@ -16,6 +16,7 @@
 #include "core/geometry.hpp"
 #include "core/mirror_controller.hpp"
 #include "core/options.hpp"
+#include "daemon/http_options.hpp"
 #include "drivers/angulation_link.hpp"
 #include "drivers/v4l2_capture.hpp"
 #include "drivers/v4l2_output.hpp"
@@ -68,12 +69,14 @@ struct CarmSettings {
 // [overlay], besides the ray caster's, the CPU overlay's and the mirror's own.
 enum class OverlayRenderer { Gl, Cpu };
 struct OverlaySettings {
+  bool enabled = true;
   OverlayRenderer renderer = OverlayRenderer::Gl;
   double value_min = 0.0, value_max = 0.0;  // both 0: automatic
   double window = 0.0, level = 0.0;         // 0: the full range of the frame's bits
 
   template <class V>
   void visitFields(V& v) {
+    v.field("enabled", enabled, "draw the overlay on the live frame; false: the frame alone (changeable while running)");
     v.field("renderer", renderer,
             "\"gl\": EGL ray caster (contours, depth colour, mirror); \"cpu\": projected centerlines only",
             {{"gl", OverlayRenderer::Gl}, {"cpu", OverlayRenderer::Cpu}});
@@ -195,6 +198,7 @@ struct Config {
       daemonDefaults<drivers::SerialAngulationConfig>([](auto& o) { o.device_path = "/dev/ttyUSB1"; });
   drivers::UdpAngulationConfig udp_b = daemonDefaults<drivers::UdpAngulationConfig>([](auto& o) { o.port = 5006; });
   drivers::V4l2OutputOptions v4l2_output_b;
+  HttpOptions http;
 };
 
 // What `carmd config` prints: every key with its default and doc, from the table.

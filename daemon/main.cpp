@@ -17,6 +17,7 @@
 #include "core/error.hpp"
 #include "daemon/commands.hpp"
 #include "daemon/journal.hpp"
+#include "daemon/progress_printer.hpp"
 #include "daemon/register.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
@@ -243,6 +244,8 @@ int main(int argc, char** argv) {
     spdlog::set_default_logger(spdlog::stderr_color_mt("carmd"));
   }
   spdlog::set_level(spdlog::level::from_str(log_level));
+  // Long work shows a bar (terminal) or JSON lines on stderr, at the info level.
+  if (spdlog::get_level() <= spdlog::level::info) installProgressPrinter();
 
   try {
     if (*run_cmd) {

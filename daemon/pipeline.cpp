@@ -20,6 +20,7 @@
 #include "daemon/pipeline_builder.hpp"
 #include "daemon/recorder.hpp"
 #include "daemon/journal.hpp"
+#include "daemon/live.hpp"
 #include "daemon/service_notifier.hpp"
 #include "drivers/v4l2_output.hpp"
 #include "registration/tracker.hpp"
@@ -132,6 +133,16 @@ class DeviceWatch {
   TimeNs last_ns_ = 0;
 };
 
+// A settings change from the room (Live::control), applied between two frames
+// through the configuration's table, key by key: the keys it named, nothing else.
+void applyLiveSettings(const LiveControl::SettingsChange& change, Config& drawn, MirrorController& mirror) {
+  for (const std::string& key : change.keys) {
+    setConfigValue(drawn, key, configValue(change.config, key), "the room's change");
+    if (key == "overlay.encoding") mirror.setEncoding(drawn.mirror.encoding);
+    if (key == "overlay.roi") mirror.setRoi(drawn.mirror.roi_enabled);
+  }
+}
+
 // The service's one-line state (systemd STATUS=, `systemctl status`).
 std::string serviceStatus(std::uint64_t frames_out, const FrameRecord& record) {
   return fmt::format("{} frames out; overlay {}; registration {}", frames_out, toString(record.state),
@@ -148,8 +159,11 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
 
   EventQueue<MirrorInput> inputs;
   MirrorController mirror(config.mirror);  // the one mirror every plane shows
+  // The settings the frames are drawn with: the run's, as the room changes them (Live).
+  Config drawn = config;
+  Live* live = options.live;
   std::deque<PlaneLoop> planes;
-  for (Plane& plane : p.planes) planes.emplace_back(plane, config, p.world, mirror, step, biplane);
+  for (Plane& plane : p.planes) planes.emplace_back(plane, drawn, p.world, mirror, step, biplane);
   PlaneLoop& a = planes.front();
   PlaneLoop* b = biplane ? &planes[1] : nullptr;
 
@@ -165,6 +179,11 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   const TimeNs t_start = monotonicNowNs();
   ServiceNotifier service;  // systemd: READY=1, STATUS=, WATCHDOG=1 (a no-op elsewhere)
   DeviceWatch device_watch(p.devices);
+  if (live) {
+    std::vector<std::string> names;
+    for (const PlaneLoop& pl : planes) names.push_back(pl.plane.name);
+    live->status.runStarted(std::move(names), &p.devices, tracker != nullptr);
+  }
 
   // Composes one plane's frame with this instant's pose and hands it to the plane's sinks.
   auto output = [&](PlaneLoop& pl, const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
@@ -185,6 +204,13 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     if (pl.plane.v4l2_out) pl.plane.v4l2_out->submit(out.bgr);  // converts a copy; never waits for the device
     if (pl.plane.display) pl.plane.display->show(out.bgr);      // a copy for its present thread
     if (&pl == &a && service.statusDue(now)) service.frameOut(now, serviceStatus(a.n.out, record));
+    if (live) {
+      if (&pl == &a && live->preview.wanted(now)) live->preview.offer(out.bgr, record.seq, record.t_capture_ns, now);
+      const MailboxCounters fc = pl.frames.counters();
+      live->status.frameOut(static_cast<std::size_t>(&pl - &planes.front()), record,
+                            {fc.published, n.out, fc.dropped, n.sequence_gaps >= fc.dropped ? n.sequence_gaps - fc.dropped : 0,
+                             n.live, n.stale, n.hidden});
+    }
     if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
   };
 
@@ -231,8 +257,16 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       const bool pair = fa && fb && std::abs(fb->t_capture_ns - fa->t_capture_ns) <= pair_within_ns;
       paired += pair;
 
-      // The mirror moves by the input stamped up to this instant (plane A's, else B's).
+      // The room's changes, between two frames: settings, then mirror commands.
       std::size_t applied = 0;
+      if (live) {
+        if (auto change = live->control.takeSettings()) applyLiveSettings(*change, drawn, mirror);
+        for (const MirrorInput& e : live->control.takeMirrorCommands()) {
+          mirror.apply(e);
+          ++applied;
+        }
+      }
+      // The mirror moves by the input stamped up to this instant (plane A's, else B's).
       for (const MirrorInput& e : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns)) {
         mirror.apply(e);
         ++applied;
@@ -243,6 +277,10 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       if (fb && geo_b.view && geo_b.state == OverlayState::Live && (pair || !fa)) shots.push_back({*fb, *geo_b.view});
       const TrackedRegistration registration = registrationFor(tracker.get(), p.world.machine_pose, shots, step);
 
+      if (live) {
+        if (tracker) live->status.trackerStats(tracker->stats());
+        live->status.inputs(inputs.counters().published, live->control.mirrorCommands());
+      }
       if (fa) output(a, *fa, ang_a, geo_a, registration, pair ? std::optional(fb->sequence) : std::nullopt,
                      applied, t_dequeue);
       if (fb) output(*b, *fb, ang_b, geo_b, registration, pair ? std::optional(fa->sequence) : std::nullopt,
@@ -252,12 +290,14 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   }
 
   service.stopping(fmt::format("stopping after {} frames", a.n.out));
+  if (live) live->status.runEnded();  // before the devices it reads go
   device_watch.poll(monotonicNowNs(), true);
   nlohmann::json summary = p.summary;
   summary.update(planeSummary(a));  // plane A's at the top, as for a single plane
   summary.update({
       {"mirror_inputs", inputs.counters().published},
       {"mirror_inputs_dropped", inputs.counters().dropped},
+      {"mirror_commands", live ? live->control.mirrorCommands() : 0},
       {"pacing", step ? "step" : "realtime"},
       {"wall_s", static_cast<double>(monotonicNowNs() - t_start) / kNsPerS},
       {"stopped_by_signal", stop.load()},

@@ -16,6 +16,8 @@
 
 namespace carmd {
 
+struct Live;
+
 struct RunOptions {
   Config config;
   std::optional<std::string> record_dir;
@@ -24,6 +26,8 @@ struct RunOptions {
   std::optional<VesselModel> model;
   // The volume the 3D layer renders; empty: the simulated phantom's.
   std::optional<Volume> volume;
+  // What the surfaces (HTTP API, web page) see and change of the run; may be null.
+  Live* live = nullptr;
 };
 
 // Runs until config.run.frames output frames, the sources end, or `stop` is set

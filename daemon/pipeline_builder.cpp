@@ -132,7 +132,8 @@ PipelineBuilder& PipelineBuilder::inputs(std::unique_ptr<Source<MirrorInput>> so
 }
 
 PipelineBuilder& PipelineBuilder::scriptedInputs() {
-  return inputs(std::make_unique<sim::SimMirrorInputSource>(options_.config.mirror_script, pacer()));
+  return inputs(reported<MirrorInput>("mirror", "scripted mirror swing", "events",
+                                      std::make_unique<sim::SimMirrorInputSource>(options_.config.mirror_script, pacer())));
 }
 
 PipelineBuilder& PipelineBuilder::device(DeviceReport report) {

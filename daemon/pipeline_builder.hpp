@@ -17,6 +17,7 @@
 #include "core/mailbox.hpp"
 #include "core/mirror_controller.hpp"
 #include "core/pacer.hpp"
+#include "core/reported_source.hpp"
 #include "core/source.hpp"
 #include "core/vessel_model.hpp"
 #include "core/volume.hpp"
@@ -110,6 +111,16 @@ class PipelineBuilder {
   // The simulator's scripted mirror swing (mirror.* settings) as the mirror input.
   PipelineBuilder& scriptedInputs();
   PipelineBuilder& device(DeviceReport report);
+  // A source with no device state of its own (the simulator's, a recorded run's),
+  // reported as device `role`: `device` says what it is, `counter` names its count.
+  template <class T>
+  std::unique_ptr<Source<T>> reported(const std::string& role, const std::string& device, const std::string& counter,
+                                      std::unique_ptr<Source<T>> source) {
+    auto wrapped = std::make_unique<ReportedSource<T>>(std::move(source), device);
+    const ReportedSource<T>* r = wrapped.get();
+    this->device({role, [r] { return r->status(); }, [r, counter] { return nlohmann::json{{counter, r->values()}}; }});
+    return wrapped;
+  }
   PipelineBuilder& summary(nlohmann::json about);
   // Adds the 3D layers and the sinks every mode has (each plane's V4L2 output and
   // plane A's display, as configured) and hands the pipeline over.

@@ -6,6 +6,7 @@
 #include <Eigen/Geometry>
 #include <numbers>
 
+#include "core/progress.hpp"
 #include "daemon/commands.hpp"
 #include "daemon/json_eigen.hpp"
 #include "daemon/pipeline.hpp"
@@ -43,8 +44,12 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   PipelineBuilder build(options);
   spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.phantom.seed,
                config.sim.volume_dim, config.sim.voxel_mm);
-  auto scenario = std::make_shared<const sim::Scenario>(
-      sim::buildScenario(config.sim, -config.angulation.table_mm));
+  std::shared_ptr<const sim::Scenario> scenario;
+  {
+    Progress progress("building the simulated world", 1.0);
+    progress.set(0.0, "phantom, volume and fluoroscopy");
+    scenario = std::make_shared<const sim::Scenario>(sim::buildScenario(config.sim, -config.angulation.table_mm));
+  }
   build.keep(scenario);
   // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
   const VesselModel& model = options.model ? *options.model : scenario->model;
@@ -60,10 +65,14 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   build.pacing(config.run.pacing == Pacing::Step);
   const TimeNs frame_period = periodFromRateNs(config.sim.fps);
   const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
-  build.frames(std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory, config.detector,
-                                                     config.sim.fps, build.pacer()),
+  build.frames(build.reported<Frame>("capture", fmt::format("simulated fluoroscopy {} fps", config.sim.fps), "frames",
+                                     std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory,
+                                                                           config.detector, config.sim.fps,
+                                                                           build.pacer())),
                [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
-  build.angulation(std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer()));
+  build.angulation(build.reported<Timed<Angulation>>(
+      "angulation", fmt::format("simulated C-arm {} Hz", config.carm.update_hz), "samples",
+      std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer())));
   if (config.biplane.enabled) {
     // Plane B: static at its own angulation, exposed between plane A's frames (as a
     // biplane system pulses its two tubes in turn) by its own simulator (another noise).
@@ -74,9 +83,14 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
     const sim::AngulationTrajectory still{config.angulation_b, config.angulation_b};
     fluoro->lineIntegrals(makeCarmView(config.angulation_b, config.detector));
     build.planeB(config.detector,
-                 std::make_unique<sim::SimFrameSource>(*fluoro, still, config.detector, config.sim.fps, build.pacer(),
-                                                       0, frame_period / 2),
-                 std::make_unique<sim::SimAngulationSource>(still, config.carm.update_hz, build.pacer()));
+                 build.reported<Frame>("capture_b", fmt::format("simulated fluoroscopy {} fps", config.sim.fps),
+                                       "frames",
+                                       std::make_unique<sim::SimFrameSource>(*fluoro, still, config.detector,
+                                                                             config.sim.fps, build.pacer(), 0,
+                                                                             frame_period / 2)),
+                 build.reported<Timed<Angulation>>(
+                     "angulation_b", fmt::format("simulated C-arm {} Hz", config.carm.update_hz), "samples",
+                     std::make_unique<sim::SimAngulationSource>(still, config.carm.update_hz, build.pacer())));
   }
   build.scriptedInputs();
   build.summary({{"source", "simulator"}});
@@ -190,9 +204,16 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   const TimeNs offset_a = std::max<TimeNs>(0, -pairing.b_after_a_ns);
   const TimeNs offset_b = std::max<TimeNs>(0, pairing.b_after_a_ns);
   const auto& run = runs[0];
-  build.frames(std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames, offset_a),
+  const auto replayed = [&](const std::string& role, const std::string& path, auto source) {
+    using T = typename decltype(source)::element_type::value_type;
+    return build.reported<T>(role, "replay of " + path, role.starts_with("capture") ? "frames" : "samples",
+                             std::move(source));
+  };
+  build.frames(replayed("capture", replay.dicom_paths[0],
+                        std::make_unique<drivers::XaReplayFrameSource>(run, build.pacer(), frames, offset_a)),
                [run, offset_a](std::uint64_t k) { return offset_a + drivers::replayTime(*run, k); });
-  build.angulation(std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames, offset_a));
+  build.angulation(replayed("angulation", replay.dicom_paths[0],
+                            std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames, offset_a)));
   nlohmann::json about = {{"source", "replay"},
                           {"file", replay.dicom_paths[0]},
                           {"run_frames", run->frames.size()},
@@ -203,8 +224,11 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   if (biplane) {
     const auto& b = runs[1];
     // Plane B's frames are as many as plane A's loop needs: the run once, or looped alongside.
-    build.planeB(b->detector, std::make_unique<drivers::XaReplayFrameSource>(b, build.pacer(), frames, offset_b),
-                 std::make_unique<drivers::XaReplayAngulationSource>(b, build.pacer(), frames, offset_b));
+    build.planeB(b->detector,
+                 replayed("capture_b", replay.dicom_paths[1],
+                          std::make_unique<drivers::XaReplayFrameSource>(b, build.pacer(), frames, offset_b)),
+                 replayed("angulation_b", replay.dicom_paths[1],
+                          std::make_unique<drivers::XaReplayAngulationSource>(b, build.pacer(), frames, offset_b)));
     about["files"] = replay.dicom_paths;
     about["image_planes"] = {run->image_plane, b->image_plane};
     about["pairing"] = pairing.how;

@@ -1,5 +1,7 @@
 #include "drivers/volume_io.hpp"
 
+#include "core/progress.hpp"
+
 #include <filesystem>
 #include <system_error>
 
@@ -16,6 +18,9 @@ Volume readVolume(const std::string& path) {
   std::error_code ec;
   const fs::file_status status = fs::status(path, ec);
   if (!fs::exists(status)) fail(path, "file", "not found");
+  // One step: the readers read whole files; the heartbeat says it goes on.
+  Progress progress("loading volume " + fs::path(path).filename().string(), 1.0);
+  progress.set(0.0, fs::is_directory(status) ? "reading the DICOM series" : "reading");
   if (fs::is_directory(status)) return readDicomDirectory(path);
 
   const std::string name = lowercase(fs::path(path).filename().string());

@@ -1,5 +1,7 @@
 #include "registration/global_search.hpp"
 
+#include "core/progress.hpp"
+
 #include <Eigen/Geometry>
 #include <opencv2/imgproc.hpp>
 #include <algorithm>
@@ -233,6 +235,10 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
       return T;
     }
   };
+  // Its phases' shares of the whole, as they took time on the GE runs: scoring
+  // every orientation 75 %, shifting the best 15 %, refining the candidates 6 %,
+  // polishing the winner 4 %.
+  Progress progress(views.size() == 1 ? "global pose search (one view)" : "global pose search", 1.0);
   std::vector<Scored> scored;
   const std::optional<InPlaneChamfer> chamfer =
       views.size() == 1 ? std::optional<InPlaneChamfer>(std::in_place, views[0], coarsest, search.truncate_px)
@@ -241,6 +247,9 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
                                                                        search.around_deg, search.around_step_deg)
                                                      : uniformRotations(search.rotation_samples, search.seed)) {
     const Eigen::Matrix4d T = poseAbout(R, model_centroid, out.centroid_lps);
+    if (scored.size() % 64 == 0)
+      progress.set(std::min(0.75, 0.75 * static_cast<double>(scored.size()) / std::max(1, search.rotation_samples)),
+                   "scoring orientations");
     if (chamfer) {
       // One view: every orientation gets its best shift in the detector plane (depth
       // held where the centroid was put), so no orientation is judged off-centre.
@@ -274,6 +283,7 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   shift_only.max_translation_mm = 80.0;
   const size_t shifted = std::min(scored.size(), static_cast<size_t>(search.shifted_candidates));
   for (size_t i = 0; i < shifted; ++i) {
+    progress.set(0.75 + 0.15 * static_cast<double>(i) / static_cast<double>(shifted), "shifting the best orientations");
     const RefineResult r = refineViews(model, views, scored[i].pose(), shift_only);
     const Eigen::Matrix4d& pose = r.record.pose;
     scored[i].t = pose.topRightCorner<3, 1>();
@@ -325,8 +335,9 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
       out.start_pose = start;
     }
   };
-  for (const Scored* s : picked) {
-    consider(s->pose());
+  for (size_t i = 0; i < picked.size(); ++i) {
+    progress.set(0.9 + 0.06 * static_cast<double>(i) / static_cast<double>(picked.size()), "refining candidates");
+    consider(picked[i]->pose());
   }
   if (!std::isfinite(best_score)) {
     out.best.record.status = RegistrationStatus::Failed;
@@ -337,6 +348,7 @@ GlobalSearchResult searchJointly(const VesselModel& model, std::span<const Regis
   // Polish: the winner turned a few degrees about each axis and refined again; a
   // refinement can stop in a shallow minimum next to the true one (IM8 alone: 2.7 deg).
   for (int round = 0; round < search.polish_rounds; ++round) {
+    progress.set(0.96 + 0.04 * round / std::max(1, search.polish_rounds), "polishing the best pose");
     const Eigen::Matrix4d centre = best_pose;
     const Eigen::Vector3d about = centre.topLeftCorner<3, 3>() * model_centroid + centre.topRightCorner<3, 1>();
     for (int axis = 0; axis < 3; ++axis)

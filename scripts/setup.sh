@@ -16,6 +16,7 @@ packages=(
   libx11-dev libgbm-dev libdrm-dev xvfb
   # daemon plumbing; libsystemd for sd_notify and the journal
   libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev libsystemd-dev
+  libcpp-httplib-dev  # the status and control API, metrics and web page (HTTP, HTTPS)
   # the service and its package: systemd-analyze checks the unit, cpack's
   # dpkg-shlibdeps (dpkg-dev) finds the package's dependencies and needs `file`
   systemd dpkg-dev file
@@ -24,8 +25,9 @@ packages=(
   libnifti2-dev  # NIfTI-1/NIfTI-2 volumes (drivers/volume_nifti.cpp); pulls libniftiio-dev's headers
   # VTK .vtp centerlines: expat is the XML tokenizer
   libexpat1-dev
-  # tests and benchmarks
-  libgtest-dev libgmock-dev
+  # tests and benchmarks; the web page's test drives Debian's chromium (never a
+  # downloaded browser) and openssl makes the HTTPS test's certificate
+  libgtest-dev libgmock-dev chromium openssl
   # hardware-in-the-loop VM (tests/vm/): qemu boots Debian's own kernel (fetched
   # with apt-get download, unpacked with dpkg -x, never installed here) from a
   # busybox initramfs; kmod's depmod/modprobe resolve its modules; cpio packs it;
@@ -33,10 +35,20 @@ packages=(
   qemu-system-x86 busybox-static kmod cpio xz-utils zstd libelf1
 )
 
+only=false
 if [ "${1:-}" = "--only" ]; then
   shift
   packages=("$@")
+  only=true
 fi
+# Node.js and npm for the web page's test (tests/web): the machine's, else Debian's.
+$only || command -v npm >/dev/null || packages+=(nodejs npm)
+
+# The web page's test driver, playwright-core, from the npm registry as locked.
+npm_modules() {
+  $only && return 0
+  (cd "$(dirname "$0")/../tests/web" && npm ci --no-audit --no-fund --loglevel=error)
+}
 
 missing=()
 for p in "${packages[@]}"; do
@@ -45,6 +57,7 @@ done
 
 if [ ${#missing[@]} -eq 0 ]; then
   echo "setup: all ${#packages[@]} packages present"
+  npm_modules
   exit 0
 fi
 
@@ -55,3 +68,4 @@ export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
 # Recommends pull in documentation and GUI bits nothing here needs.
 $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+npm_modules

@@ -16,6 +16,7 @@ add_executable(carmd_unit_tests
   test_refine.cpp
   test_worker.cpp
   test_device_status.cpp
+  test_progress.cpp
 )
 target_link_libraries(carmd_unit_tests PRIVATE carmd_core carmd_sim carmd_render carmd_drivers carmd_registration GTest::gtest_main ${OpenCV_LIBS}
                                                ZLIB::ZLIB DCMTK::DCMTK)
@@ -34,9 +35,9 @@ target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_rend
 gtest_discover_tests(carmd_render_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS render TIMEOUT 300)
 
 # End-to-end tests drive the real binary.
-add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp test_service.cpp)
+add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp test_service.cpp test_http.cpp)
 target_link_libraries(carmd_e2e_tests PRIVATE carmd_core carmd_sim nlohmann_json::nlohmann_json GTest::gtest_main
-                                              ${OpenCV_LIBS})
+                                              ${OpenCV_LIBS} PkgConfig::HTTPLIB)
 target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 add_dependencies(carmd_e2e_tests carmd)
 gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
@@ -146,3 +147,8 @@ gtest_discover_tests(carmd_registration_gate_tests DISCOVERY_TIMEOUT 60 PROPERTI
 add_test(NAME deploy_package
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/deploy/test_deploy.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
 set_tests_properties(deploy_package PROPERTIES LABELS unit SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# The web page in Debian's headless chromium, driven by playwright-core (tests/web,
+# installed by scripts/setup.sh); 77 = skipped, saying why. Leaves web-page.png here.
+add_test(NAME web_page COMMAND node ${CMAKE_CURRENT_SOURCE_DIR}/web/page.test.mjs $<TARGET_FILE:carmd> ${CMAKE_BINARY_DIR})
+set_tests_properties(web_page PROPERTIES LABELS e2e SKIP_RETURN_CODE 77 TIMEOUT 600)

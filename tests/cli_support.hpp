@@ -86,7 +86,8 @@ inline CarmView viewOf(const nlohmann::json& rec) {
 
 // `carmd register` of the four shared GE views jointly, as JSON (`d`: their folder).
 inline CommandResult registerFourGeViews(const std::string& d) {
-  return runCarmd("register --json --model " + d + "centerlines.vtk --dicom " + d + "IM1.dcm " + d + "IM2.dcm " + d +
+  // warn: no progress lines on stderr, which the caller reads with stdout as JSON.
+  return runCarmd("--log-level warn register --json --model " + d + "centerlines.vtk --dicom " + d + "IM1.dcm " + d + "IM2.dcm " + d +
                   "IM5.dcm " + d + "IM8.dcm");
 }
 

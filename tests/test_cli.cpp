@@ -437,3 +437,38 @@ TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
   EXPECT_EQ(settled, 10) << s["devices"]["display"];
   fs::remove_all(dir);
 }
+
+namespace carmd::test {
+// The global pose search says what it does: on a pipe, JSON lines on stderr, each
+// further along, through its four phases, the last one done; stdout stays the report.
+TEST(Cli, TheGlobalSearchReportsItsProgressAsJsonLines) {
+  const std::string d = std::string(CARMD_SHARED_DATA) + "/xa-phantom/";
+  if (!std::filesystem::exists(d + "IM1.dcm")) GTEST_SKIP() << "shared XA data not present";
+  const auto dir = freshDir("progress");
+  std::filesystem::create_directories(dir);
+  const std::string cmd = std::string(CARMD_BIN) + " register --json --model " + d + "centerlines.vtk --dicom " + d +
+                          "IM1.dcm >" + (dir / "out.json").string() + " 2>" + (dir / "err.txt").string();
+  ASSERT_EQ(std::system(cmd.c_str()), 0);
+  EXPECT_NE(readJson(dir / "out.json")["status"], "failed");
+  std::ifstream err(dir / "err.txt");
+  std::string line;
+  std::vector<nlohmann::json> lines;
+  while (std::getline(err, line))
+    if (line.rfind("{\"detail\"", 0) == 0) lines.push_back(nlohmann::json::parse(line));
+  ASSERT_GE(lines.size(), 4u);
+  std::vector<std::string> phases;
+  for (size_t i = 0; i < lines.size(); ++i) {
+    EXPECT_EQ(lines[i]["progress"], "global pose search (one view)");
+    if (i > 0) {
+      EXPECT_GE(lines[i]["percent"].get<double>(), lines[i - 1]["percent"].get<double>()) << lines[i];
+    }
+    const std::string detail = lines[i]["detail"];
+    if (!detail.empty() && (phases.empty() || phases.back() != detail)) phases.push_back(detail);
+  }
+  EXPECT_EQ(phases, (std::vector<std::string>{"scoring orientations", "shifting the best orientations",
+                                              "refining candidates", "polishing the best pose"}));
+  EXPECT_TRUE(lines.back()["done"].get<bool>());
+  EXPECT_EQ(lines.back()["percent"], 100.0);
+  std::filesystem::remove_all(dir);
+}
+}  // namespace carmd::test

@@ -163,7 +163,8 @@ TEST(HilDaemon, ReplayIntoV4l2LoopbackIsCapturedByRun) {
   fs::create_directories(dir);
   const std::string d = kData + "/xa-phantom/";
   // Two views the global search registers (IM2 + IM8, measured 0.56 / 0.49 mm).
-  const auto reg = runCarmd("register --json --model " + d + "centerlines.vtk --dicom " + d + "IM2.dcm " + d + "IM8.dcm");
+  const auto reg = runCarmd("--log-level warn register --json --model " + d + "centerlines.vtk --dicom " + d + "IM2.dcm " +
+                            d + "IM8.dcm");
   ASSERT_EQ(reg.exit_code, 0) << reg.output;
   std::ofstream(dir / "pose.json") << reg.output;
 
