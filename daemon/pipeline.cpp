@@ -184,6 +184,14 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     for (const PlaneLoop& pl : planes) names.push_back(pl.plane.name);
     live->status.runStarted(std::move(names), &p.devices, tracker != nullptr);
   }
+  // However the loop ends (an error included), readers stop reading the devices
+  // before the pipeline that owns them goes.
+  struct RunEnd {
+    Live* live;
+    ~RunEnd() {
+      if (live) live->status.runEnded();
+    }
+  } run_end{live};
 
   // Composes one plane's frame with this instant's pose and hands it to the plane's sinks.
   auto output = [&](PlaneLoop& pl, const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
