@@ -33,6 +33,9 @@ packages=(
   # busybox initramfs; kmod's depmod/modprobe resolve its modules; cpio packs it;
   # xz/zstd unpack compressed modules; libelf1 runs kbuild's objtool for v4l2loopback
   qemu-system-x86 busybox-static kmod cpio xz-utils zstd libelf1
+  # the appliance's VM test boots this root with systemd as init: udev gives the
+  # device nodes their groups there (and runs carmd's rules), as in the suite
+  udev
 )
 
 only=false

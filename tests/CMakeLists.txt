@@ -147,6 +147,10 @@ gtest_discover_tests(carmd_registration_gate_tests DISCOVERY_TIMEOUT 60 PROPERTI
 add_test(NAME deploy_package
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/deploy/test_deploy.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
 set_tests_properties(deploy_package PROPERTIES LABELS unit SKIP_RETURN_CODE 77 TIMEOUT 600)
+# ... and under a real systemd: the .deb installed into the HIL VM booted with systemd
+# as init (tests/vm), the unit READY, restarted by its watchdog when hung, stopped cleanly.
+add_test(NAME service_vm COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/deploy/test_service_vm.sh ${CMAKE_BINARY_DIR} 1500)
+set_tests_properties(service_vm PROPERTIES LABELS hil SKIP_RETURN_CODE 77 TIMEOUT 1800 RUN_SERIAL TRUE)
 
 # The web page in Debian's headless chromium, driven by playwright-core (tests/web,
 # installed by scripts/setup.sh); 77 = skipped, saying why. Leaves web-page.png here.

@@ -61,7 +61,7 @@ systemd-sysusers --root="$root" "$tmp/files/usr/lib/sysusers.d/carmd.conf"
 uid=$(awk -F: '$1 == "carmd" { print $3 }' "$root/etc/passwd")
 [ -n "$uid" ] || fail "sysusers made no carmd user"
 [ "$uid" -gt 0 ] && [ "$uid" -lt 1000 ] || fail "carmd's uid $uid is not a system uid"
-for group in video plugdev dialout; do
+for group in video render plugdev dialout; do
   awk -F: -v g="$group" '$1 == g { n = split($4, m, ","); for (i = 1; i <= n; i++) if (m[i] == "carmd") found = 1 }
     END { exit !found }' "$root/etc/group" || fail "carmd is not in group $group"
 done
@@ -69,4 +69,4 @@ systemd-tmpfiles --root="$root" --create "$tmp/files/usr/lib/tmpfiles.d/carmd.co
 for d in var/lib/carmd var/lib/carmd/recordings; do
   [ "$(stat -c '%a %u' "$root/$d")" = "750 $uid" ] || fail "/$d is $(stat -c '%a %u' "$root/$d"), not 750 owned by carmd"
 done
-echo "package $(basename "$deb"): $(du -k "$deb" | cut -f1) KiB; carmd uid $uid in video, plugdev, dialout"
+echo "package $(basename "$deb"): $(du -k "$deb" | cut -f1) KiB; carmd uid $uid in video, render, plugdev, dialout"

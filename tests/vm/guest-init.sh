@@ -25,6 +25,65 @@ finish() {
   poweroff -f
 }
 
+. /hil/config
+
+# carmd.systemd=1 (run-hil.sh --systemd): the host's root booted as a Debian system
+# with systemd as init: a tmpfs over it (overlayfs) takes every write, carmd's .deb
+# is installed into it as on a new machine, the unit runs the simulator (a drop-in),
+# and the check unit runs HIL_COMMAND, which prints the result marker and powers off.
+if grep -q 'carmd.systemd=1' /proc/cmdline; then
+  mkdir -p /lower /rw
+  mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=262144 hostroot /lower ||
+    { echo "carmd-hil: cannot mount the host root over 9p"; finish 125; }
+  mount -t tmpfs tmpfs /rw && mkdir -p /rw/upper /rw/work
+  mount -t overlay overlay -o lowerdir=/lower,upperdir=/rw/upper,workdir=/rw/work /newroot ||
+    { echo "carmd-hil: cannot mount an overlay over the host root"; finish 125; }
+  # A new machine: nothing of carmd's from the host image, its own machine id.
+  rm -rf /newroot/etc/carmd /newroot/var/lib/carmd /newroot/etc/systemd/system/carmd.service.d
+  : > /newroot/etc/machine-id
+  # Not a container (the host image's marker would keep udev from running).
+  rm -f /newroot/.dockerenv
+  mkdir -p /newroot/opt/carmd-check
+  cp "/newroot$HIL_DEB" /newroot/opt/carmd-check/carmd.deb
+  cp "/newroot$HIL_COMMAND" /newroot/opt/carmd-check/check.sh
+  mount -t proc proc /newroot/proc
+  mount -t sysfs sysfs /newroot/sys
+  mount -t devtmpfs devtmpfs /newroot/dev
+  mount -t tmpfs tmpfs /newroot/run
+  chroot /newroot /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin DEBIAN_FRONTEND=noninteractive \
+    dpkg -i /opt/carmd-check/carmd.deb > /dev/console 2>&1 || { echo "carmd-hil: dpkg -i failed"; finish 126; }
+  # The suite's site drop-in for this machine: the simulator as the devices, a
+  # smaller world and a longer start (TCG emulates the CPU), the recording kept.
+  mkdir -p /newroot/etc/systemd/system/carmd.service.d
+  cat > /newroot/etc/systemd/system/carmd.service.d/vm.conf <<'UNIT'
+[Service]
+ExecStart=
+ExecStart=/usr/bin/carmd run --sim --config /etc/carmd/carmd.toml --set sim.volume_dim=128 --record /var/lib/carmd/rec --overwrite
+TimeoutStartSec=600s
+UNIT
+  cat > /newroot/etc/systemd/system/carmd-check.service <<'UNIT'
+[Unit]
+Description=carmd's service test (tests/deploy/service-check.sh)
+After=basic.target
+[Service]
+Type=oneshot
+ExecStart=/bin/sh /opt/carmd-check/check.sh
+StandardOutput=journal+console
+StandardError=journal+console
+UNIT
+  ln -sf /etc/systemd/system/carmd-check.service /newroot/etc/systemd/system/multi-user.target.wants/carmd-check.service
+  # The console is the result's: no login prompt on it.
+  ln -sf /dev/null /newroot/etc/systemd/system/serial-getty@ttyS0.service
+  ln -sf /dev/null /newroot/etc/systemd/system/getty@tty1.service
+  umount /newroot/run /newroot/dev /newroot/sys /newroot/proc
+  # A new machine's empty /tmp and /var/tmp (tmpfiles would otherwise walk the
+  # host's over 9p for minutes).
+  mount -t tmpfs tmpfs /newroot/tmp
+  mount -t tmpfs tmpfs /newroot/var/tmp
+  echo "carmd-hil: uptime $(cut -d' ' -f1 /proc/uptime) s, booting systemd"
+  exec switch_root /newroot /lib/systemd/systemd --show-status=true
+fi
+
 mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=262144 hostroot /newroot ||
   { echo "carmd-hil: cannot mount the host root over 9p"; finish 125; }
 mount -t devtmpfs devtmpfs /newroot/dev
@@ -54,7 +113,6 @@ for dir in /tmp /var/tmp; do
 done
 # ctest writes its logs under <build>/Testing: a tmpfs there keeps the host's
 # build dir untouched and lets ctest run over the read-only root.
-. /hil/config
 [ -d "/newroot$HIL_BUILD_DIR/Testing" ] && mount -t tmpfs tmpfs "/newroot$HIL_BUILD_DIR/Testing"
 
 # run-hil.sh puts carmd.angulation=ttyS1 on the command line when a host feeder sits

@@ -3,7 +3,9 @@
 # resolved here with modprobe -d over the unpacked kernel, decompressed for
 # busybox insmod) and /init (guest-init.sh) with the guest command.
 #
-# usage: make-initramfs.sh CACHE BUILD_DIR OUTPUT GUEST_COMMAND
+# usage: make-initramfs.sh CACHE BUILD_DIR OUTPUT GUEST_COMMAND [DEB]
+# With DEB (run-hil.sh --systemd) the guest boots systemd with DEB installed and
+# GUEST_COMMAND is the check script its check unit runs.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 . "$here/common.sh"
@@ -12,6 +14,7 @@ cache="${1:?usage: make-initramfs.sh CACHE BUILD_DIR OUTPUT GUEST_COMMAND}"
 build_dir="${2:?}"
 output="${3:?}"
 command="${4:?}"
+deb="${5:-}"
 version="$(cat "$cache/kernel-version")"
 root="$cache/root"
 
@@ -58,6 +61,7 @@ done < "$here/guest-modules.txt"
 {
   printf 'HIL_BUILD_DIR=%q\n' "$build_dir"
   printf 'HIL_COMMAND=%q\n' "$command"
+  printf 'HIL_DEB=%q\n' "$deb"
 } > "$stage/hil/config"
 
 (cd "$stage" && find . -print0 | cpio --null -o -H newc --quiet | gzip -1) > "$output.tmp"

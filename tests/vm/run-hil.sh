@@ -10,12 +10,16 @@
 #
 # usage: run-hil.sh --build-dir DIR [--cache DIR] [--timeout SECONDS] [--memory MB]
 #                   [--command 'GUEST COMMAND'] [--angulation-feeder PATH|none]
+#                   [--systemd DEB]
 # The default guest command runs every ctest test labelled hil-guest in DIR.
 # The guest's second serial port (/dev/ttyS1, a 16550; ttyS0 is the console) is a Unix
 # socket on this side, served by the angulation feeder (default
 # DIR/bin/carmd_hil_angulation_feeder, built by tests/hilguest.cmake): the guest tests ask
 # it for bursts of C-arm angulation frames over that port. Without the feeder ttyS1 stays
 # unconnected and those tests skip saying so.
+# --systemd DEB boots the host's root with systemd as init instead (an overlay takes
+# the writes), installs DEB and runs the guest command (default
+# tests/deploy/service-check.sh) as a unit: the appliance under a real systemd.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 . "$here/common.sh"
@@ -26,6 +30,7 @@ timeout_s=900
 memory_mb=1536
 command=""
 feeder=""
+deb=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --build-dir) build_dir="$2"; shift 2 ;;
@@ -34,6 +39,7 @@ while [ $# -gt 0 ]; do
     --memory) memory_mb="$2"; shift 2 ;;
     --command) command="$2"; shift 2 ;;
     --angulation-feeder) feeder="$2"; shift 2 ;;
+    --systemd) deb="$(cd "$(dirname "$2")" && pwd)/$(basename "$2")"; feeder=none; shift 2 ;;
     *) echo "run-hil.sh: unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -43,7 +49,12 @@ cache="${cache:-$build_dir/vm-cache}"
 mkdir -p "$cache"
 cache="$(cd "$cache" && pwd)"
 # -L is a regular expression: anchor it so "hil" (this test) never runs inside itself.
-command="${command:-ctest --test-dir $build_dir -L '^hil-guest\$' --output-on-failure --no-tests=error}"
+if [ -n "$deb" ]; then
+  [ -f "$deb" ] || { echo "hil: FAIL: no package $deb"; exit 1; }
+  command="${command:-$(cd "$here/../deploy" && pwd)/service-check.sh}"
+else
+  command="${command:-ctest --test-dir $build_dir -L '^hil-guest\$' --output-on-failure --no-tests=error}"
+fi
 
 qemu="$(command -v qemu-system-x86_64 || true)"
 [ -n "$qemu" ] || hil_skip "qemu-system-x86_64 not installed (scripts/setup.sh installs qemu-system-x86)"
@@ -56,7 +67,7 @@ kernel="$cache/root/boot/vmlinuz-$version"
 hil_log "kernel $version ready in $(hil_since "$t_start") s"
 
 initramfs="$cache/initramfs.cpio.gz"
-bash "$here/make-initramfs.sh" "$cache" "$build_dir" "$initramfs" "$command"
+bash "$here/make-initramfs.sh" "$cache" "$build_dir" "$initramfs" "$command" "$deb"
 # The guest mounts a tmpfs over this so ctest can write its logs on a read-only root.
 mkdir -p "$build_dir/Testing"
 
@@ -113,7 +124,7 @@ set +e
 timeout --kill-after=10 "$timeout_s" "$qemu" "${accel[@]}" -cpu "${CARMD_HIL_CPU:-Nehalem}" -m "$memory_mb" -smp 2 \
   -nographic -no-reboot -nic none -monitor none -serial stdio "${serial_args[@]}" \
   -kernel "$kernel" -initrd "$initramfs" \
-  -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra" \
+  -append "console=ttyS0 panic=1 loglevel=4 carmd.hil=1$append_extra${deb:+ carmd.systemd=1}" \
   -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
   -device qemu-xhci,id=xhci -device usb-kbd,bus=xhci.0 -device usb-tablet,bus=xhci.0 \
   -device virtio-gpu-pci \
