@@ -3,6 +3,8 @@
 #include <chrono>
 #include <iostream>
 #include <nlohmann/json.hpp>
+
+#include "daemon/live.hpp"
 #include <optional>
 #include <string>
 #include <vector>
@@ -34,7 +36,8 @@ int benchFramePath(const BenchFramePathFlags& flags) {
   frame.image = world.fluoro->expose(makeCarmView(config.angulation, config.detector), 0);
   const std::optional<Timed<Angulation>> angulation = Timed<Angulation>{0, config.angulation};
 
-  auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer) {
+  std::vector<double> publish_ms;  // what the status and the preview add per frame (mirror on, no layer)
+  auto timeCompose = [&](bool mirror_on, LayerRenderer* renderer, Live* live = nullptr) {
     Config c = config;
     c.overlay_style.mirror_enabled = mirror_on;
     MirrorController mirror(c.mirror);
@@ -57,6 +60,14 @@ int benchFramePath(const BenchFramePathFlags& flags) {
       OutputFrame out = compose();
       const TimeNs t1 = monotonicNowNs();
       if (i >= 10) ms.push_back(static_cast<double>(t1 - t0) / kNsPerMs);  // 10 warm-up frames
+      if (live) {
+        // As the frame loop does when a frame leaves, with a viewer on the page.
+        live->preview.waitNewer(~std::uint64_t{0}, std::chrono::milliseconds(0));  // someone watches
+        const TimeNs p0 = monotonicNowNs();
+        if (live->preview.wanted(p0)) live->preview.offer(out.bgr, out.record.seq, out.record.t_capture_ns, p0);
+        live->status.frameOut(0, out.record, PlaneCounters{});
+        if (i >= 10) publish_ms.push_back(static_cast<double>(monotonicNowNs() - p0) / kNsPerMs);
+      }
     }
     return timingStats(ms);
   };
@@ -70,7 +81,13 @@ int benchFramePath(const BenchFramePathFlags& flags) {
     if (i >= 10) base_ms.push_back(static_cast<double>(t1 - t0) / kNsPerMs);
   }
   const TimingStats base = timingStats(base_ms);
-  const TimingStats with_mirror = timeCompose(true, nullptr);
+  // The surfaces' share: a 60 fps preview (the most http.preview_fps allows) and the status.
+  Config live_config = config;
+  live_config.http.preview_fps = 60.0;
+  Live live(live_config);
+  live.status.runStarted({"A"}, nullptr, false);
+  const TimingStats with_mirror = timeCompose(true, nullptr, &live);
+  const TimingStats publish = timingStats(publish_ms);
   const TimingStats without_mirror = timeCompose(false, nullptr);
   // With the 3D layer: composite of the newest GL layer while the render thread
   // keeps re-rendering the orbiting mirror on the same cores.
@@ -89,7 +106,14 @@ int benchFramePath(const BenchFramePathFlags& flags) {
               {"compose_mirror_off", timingJson(without_mirror)},
               {"baseline_window_level", timingJson(base)},
               {"compose_gl_layer_mirror_on", with_layer ? timingJson(*with_layer) : json(layer_error)},
-              {"ratio_median_mirror_on_vs_baseline", with_mirror.median / base.median}};
+              {"ratio_median_mirror_on_vs_baseline", with_mirror.median / base.median},
+              // LiveStatus::frameOut every frame and PreviewEncoder::offer (a copy) at <= 60 fps, after
+              // each compose_mirror_on frame; the encoding itself runs on the preview's own thread.
+              {"live_publish", timingJson(publish)},
+              {"preview_frames", {{"offered", live.preview.counters().offered},
+                                  {"encoded", live.preview.counters().encoded},
+                                  {"superseded", live.preview.counters().superseded}}},
+              {"ratio_median_publish_vs_compose", publish.median / with_mirror.median}};
   std::cout << out.dump(2) << "\n";
   return 0;
 }
