@@ -25,35 +25,42 @@ using nlohmann::json;
 std::string tokenPath(const HttpOptions& options) {
   if (!options.token_file.empty()) return options.token_file;
   if (const char* state = std::getenv("STATE_DIRECTORY"); state && *state) {
-    const std::string first(state, std::strchr(state, ':') ? std::strchr(state, ':') : state + std::strlen(state));
-    return first + "/http-token";
+    const std::string all(state);
+    return all.substr(0, all.find(':')) + "/http-token";  // the first of StateDirectory='s
   }
   if (const char* xdg = std::getenv("XDG_STATE_HOME"); xdg && *xdg) return std::string(xdg) + "/carmd/http-token";
   const char* home = std::getenv("HOME");
-  return std::string(home && *home ? home : "/tmp") + "/.local/state/carmd/http-token";
+  if (!home || !*home)
+    throw ConfigError("http.token_file: not set, and no HOME (or STATE_DIRECTORY) to keep the token under");
+  return std::string(home) + "/.local/state/carmd/http-token";
 }
 
 std::string loadOrCreateToken(const HttpOptions& options) {
   const std::string path = tokenPath(options);
-  const auto fail = [&](const std::string& why) {
-    return ConfigError("http.token_file " + path + ": " + why);
-  };
-  struct stat st {};
-  if (::stat(path.c_str(), &st) != 0) {
+  const auto fail = [&](const std::string& why) { return ConfigError("http.token_file " + path + ": " + why); };
+  // An existing token: a regular file (no symlink followed) of this user, private.
+  int fd = ::open(path.c_str(), O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
+  if (fd < 0 && errno != ENOENT) throw fail(std::string("cannot open: ") + std::strerror(errno));
+  if (fd < 0) {
+    // Written whole to a private new file, then linked into place: a second carmd
+    // starting at the same moment reads a complete token, the first one's.
+    const fs::path dir = fs::path(path).parent_path();
     std::error_code ec;
-    fs::create_directories(fs::path(path).parent_path(), ec);
+    if (!dir.empty() && !fs::exists(dir)) {
+      fs::create_directories(dir, ec);
+      if (ec) throw fail("cannot make its directory: " + ec.message());
+      fs::permissions(dir, fs::perms::owner_all, ec);
+    }
     unsigned char raw[32];
     if (getrandom(raw, sizeof raw, 0) != static_cast<ssize_t>(sizeof raw)) throw fail("no random bytes for a token");
     std::string token;
     for (unsigned char b : raw) token += fmt::format("{:02x}", b);
-    // Written whole to a private file, then linked into place: a second carmd
-    // starting at the same moment reads a complete token, the first one's.
     const std::string tmp = path + fmt::format(".{}.tmp", ::getpid());
-    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
-    if (fd < 0) throw fail(std::string("cannot create: ") + std::strerror(errno));
+    const int out = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0600);
+    if (out < 0) throw fail(std::string("cannot create: ") + std::strerror(errno));
     const std::string line = token + "\n";
-    const bool ok = ::write(fd, line.data(), line.size()) == static_cast<ssize_t>(line.size()) && ::fsync(fd) == 0;
-    ::close(fd);
+    const bool ok = ::write(out, line.data(), line.size()) == static_cast<ssize_t>(line.size()) && ::fsync(out) == 0;
+    ::close(out);
     const int linked = ok ? ::link(tmp.c_str(), path.c_str()) : -1;
     const int link_errno = errno;
     ::unlink(tmp.c_str());
@@ -63,11 +70,20 @@ std::string loadOrCreateToken(const HttpOptions& options) {
       return token;
     }
     if (link_errno != EEXIST) throw fail(std::string("cannot create: ") + std::strerror(link_errno));
-    if (::stat(path.c_str(), &st) != 0) throw fail(std::string("cannot read: ") + std::strerror(errno));
+    fd = ::open(path.c_str(), O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
+    if (fd < 0) throw fail(std::string("cannot open: ") + std::strerror(errno));
   }
+  struct stat st {};
+  std::string text(256, '\0');
+  const bool stat_ok = ::fstat(fd, &st) == 0;
+  const ssize_t n = stat_ok && S_ISREG(st.st_mode) ? ::read(fd, text.data(), text.size()) : -1;
+  ::close(fd);
+  if (!stat_ok || !S_ISREG(st.st_mode)) throw fail("not a regular file");
+  if (st.st_uid != ::geteuid()) throw fail(fmt::format("owned by uid {}, not by carmd's user (uid {})", st.st_uid, ::geteuid()));
   if ((st.st_mode & 077) != 0)
     throw fail(fmt::format("group or others may read it (mode {:o}); chmod 600 it", st.st_mode & 0777));
-  std::ifstream in(path);
+  text.resize(n > 0 ? static_cast<std::size_t>(n) : 0);
+  std::istringstream in(text);
   std::string token;
   if (!(in >> token) || token.size() < 16) throw fail("holds no token (at least 16 characters on its first line)");
   return token;
@@ -176,10 +192,13 @@ HttpServer::HttpServer(const HttpOptions& options, Live& live) : options_(option
     server_ = std::make_unique<httplib::Server>();
   }
   // Every stream may hold a thread; the rest answer requests.
-  const std::size_t threads = static_cast<std::size_t>(options.max_streams) + 4;
+  const std::size_t threads = static_cast<std::size_t>(options.max_streams) + 8;
   server_->new_task_queue = [threads] { return new httplib::ThreadPool(threads); };
-  server_->set_read_timeout(5, 0);
+  // Small requests, short waits: a slow or idle client holds a thread briefly.
+  server_->set_payload_max_length(16 * 1024);
+  server_->set_read_timeout(2, 0);
   server_->set_write_timeout(5, 0);
+  server_->set_keep_alive_timeout(2);
   routes();
   thread_ = std::thread([this] { serve(); });
 }
@@ -189,11 +208,22 @@ HttpServer::~HttpServer() { stop(); }
 void HttpServer::stop() {
   if (stopping_.exchange(true)) return;
   // The server may be between bind and listen, where stop() does not reach it yet.
-  while (!finished_) {
+  // Its pool waits for open connections; a client that holds one (a slow or stuck
+  // peer) must not hold up the daemon's stop beyond a few seconds.
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(3);
+  while (!finished_ && std::chrono::steady_clock::now() < give_up) {
     server_->stop();
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
-  if (thread_.joinable()) thread_.join();
+  if (finished_) {
+    thread_.join();
+    return;
+  }
+  // Left to the process's exit: a thread still reading a request touches only the
+  // server, which is kept (leaked) for it.
+  spdlog::warn("http: connections still open at stop; not waiting for them");
+  thread_.detach();
+  (void)server_.release();
 }
 
 void HttpServer::serve() {
@@ -229,6 +259,12 @@ void HttpServer::serve() {
   finished_ = true;
 }
 
+bool HttpServer::tokenIn(const httplib::Request& req) const {
+  const std::string auth = req.get_header_value("Authorization");
+  const std::string prefix = "Bearer ";
+  return auth.rfind(prefix, 0) == 0 && sameSecret(auth.substr(prefix.size()), token_);
+}
+
 void HttpServer::routes() {
   httplib::Server& s = *server_;
   const bool loopback = isLoopbackAddress(options_.address);
@@ -237,7 +273,7 @@ void HttpServer::routes() {
   // Every request: a loopback server answers only loopback host names (a page
   // whose name was rebound to 127.0.0.1 is not ours), and a browser's Origin must
   // be this server's own.
-  s.set_pre_routing_handler([loopback, scheme](const httplib::Request& req, httplib::Response& res) {
+  s.set_pre_routing_handler([this, loopback, scheme](const httplib::Request& req, httplib::Response& res) {
     const std::string host = req.get_header_value("Host");
     if (loopback && !host.empty()) {
       const std::string name = hostName(host);
@@ -246,6 +282,11 @@ void HttpServer::routes() {
         return httplib::Server::HandlerResponse::Handled;
       }
     }
+    // One representation per request: a Range (many ranges of one frame) is refused.
+    if (req.has_header("Range")) {
+      error(res, 416, "ranges are not served");
+      return httplib::Server::HandlerResponse::Handled;
+    }
     if (req.has_header("Origin")) {
       const std::string origin = req.get_header_value("Origin");
       if (host.empty() || origin != scheme + "://" + host) {
@@ -253,13 +294,19 @@ void HttpServer::routes() {
         return httplib::Server::HandlerResponse::Handled;
       }
     }
+    // Beyond loopback the pictures and the status are the patient's: the token is
+    // needed to read them too (the page itself carries nothing).
+    if (!loopback && (req.path.rfind("/api/", 0) == 0 || req.path == "/metrics") && !tokenIn(req)) {
+      res.set_header("WWW-Authenticate", "Bearer realm=\"carmd\"");
+      error(res, 401, "beyond loopback every request needs the control token (Authorization: Bearer)");
+      return httplib::Server::HandlerResponse::Handled;
+    }
     return httplib::Server::HandlerResponse::Unhandled;
   });
 
   const auto authorised = [this](const httplib::Request& req, httplib::Response& res) {
+    if (tokenIn(req)) return true;
     const std::string auth = req.get_header_value("Authorization");
-    const std::string prefix = "Bearer ";
-    if (auth.rfind(prefix, 0) == 0 && sameSecret(auth.substr(prefix.size()), token_)) return true;
     res.set_header("WWW-Authenticate", "Bearer realm=\"carmd\"");
     error(res, 401, auth.empty() ? "this request changes the run: it needs the control token (Authorization: Bearer)"
                                  : "wrong control token");
@@ -307,15 +354,8 @@ void HttpServer::routes() {
         applied[key] = jsonValue(value);
       spdlog::info("http: settings changed: {}", applied.dump());
       reply(res, 200, {{"applied", applied}});
-    } catch (const ConfigError& e) {
-      // The message names the key; the field is the first key it names.
-      std::string field;
-      for (const auto& c : changes)
-        if (std::string(e.what()).find(c.first) != std::string::npos) {
-          field = c.first;
-          break;
-        }
-      error(res, 400, e.what(), field);
+    } catch (const SettingError& e) {
+      error(res, 400, e.what(), e.key);
     }
   });
   s.Post("/api/mirror", [this, authorised](const httplib::Request& req, httplib::Response& res) {

@@ -20,6 +20,7 @@
 
 namespace httplib {
 class Server;
+struct Request;
 }
 
 namespace carmd {
@@ -45,6 +46,7 @@ class HttpServer {
  private:
   void routes();
   void serve();
+  bool tokenIn(const httplib::Request& req) const;  // carries this server's token
 
   HttpOptions options_;
   Live& live_;

@@ -26,13 +26,21 @@ std::vector<std::pair<std::string, std::string>> LiveControl::changeSettings(
     if (std::find(live.begin(), live.end(), key) == live.end()) {
       const auto keys = configKeys();
       const bool known = std::any_of(keys.begin(), keys.end(), [&](const ConfigKey& k) { return k.key == key; });
-      throw ConfigError(origin + ": " + key +
-                        (known ? ": cannot change while running (set it in the configuration and restart)"
-                               : ": unknown setting"));
+      throw SettingError(key, origin + ": " + key +
+                                  (known ? ": cannot change while running (set it in the configuration and restart)"
+                                         : ": unknown setting"));
     }
-    setConfigValue(next, key, value, origin);
+    try {
+      setConfigValue(next, key, value, origin);
+    } catch (const ConfigError& e) {
+      throw SettingError(key, e.what());
+    }
   }
-  resolveConfig(next);
+  try {
+    resolveConfig(next);
+  } catch (const ConfigError& e) {
+    throw SettingError("", e.what());
+  }
   current_ = std::move(next);
   for (const auto& change : changes)
     if (std::find(changed_.begin(), changed_.end(), change.first) == changed_.end()) changed_.push_back(change.first);

@@ -18,6 +18,14 @@
 
 namespace carmd {
 
+// A refused settings change: the message names the key, `key` is it ("" when the
+// change as a whole is impossible).
+class SettingError : public ConfigError {
+ public:
+  SettingError(std::string k, const std::string& what) : ConfigError(what), key(std::move(k)) {}
+  std::string key;
+};
+
 // The keys a running pipeline can change (the others need a restart).
 const std::vector<std::string>& liveConfigKeys();
 
@@ -26,7 +34,7 @@ class LiveControl {
   explicit LiveControl(const Config& initial);
 
   // Surfaces. Sets each (key, TOML value) on a copy of the current settings and
-  // publishes the copy for the loop; throws ConfigError naming the key (an unknown
+  // publishes the copy for the loop; throws SettingError naming the key (an unknown
   // key, one that cannot change while running, a bad value) and changes nothing.
   // Returns the keys' values as now set (TOML text).
   std::vector<std::pair<std::string, std::string>> changeSettings(

@@ -32,7 +32,11 @@ void LiveStatus::frameOut(std::size_t plane, const FrameRecord& record, const Pl
   std::lock_guard lock(mutex_);
   if (plane >= s_.planes.size()) return;
   PlaneSnapshot& p = s_.planes[plane];
+  // A mailbox drop is counted before the gap it makes is seen: the source's share
+  // (gaps less mailbox drops) may dip for a frame; a counter never goes down.
+  const std::uint64_t at_source = std::max(p.counters.dropped_at_source, counters.dropped_at_source);
   p.counters = counters;
+  p.counters.dropped_at_source = at_source;
   p.last = record;
   p.latency_ms.add(latency_ms);
   if (record.layer.gl && record.layer.current) p.render_ms.add(record.layer.render_ms);

@@ -38,10 +38,11 @@ struct RunCounters {
 // One plane as the loop runs it: its mailbox, its angulation history, its
 // compositor and what it counted.
 struct PlaneLoop {
-  PlaneLoop(Plane& p, const Config& config, const PipelineWorld& world, const MirrorController& mirror, bool step,
-            bool biplane)
-      : plane(p), compositor(config, p.detector, *world.model, world.soi, world.soi_radius_mm, mirror,
+  PlaneLoop(std::size_t i, Plane& p, const Config& config, const PipelineWorld& world,
+            const MirrorController& mirror, bool step, bool biplane)
+      : index(i), plane(p), compositor(config, p.detector, *world.model, world.soi, world.soi_radius_mm, mirror,
                              p.renderer.get(), step, biplane ? p.name : std::string()) {}
+  std::size_t index;  // 0: plane A
   Plane& plane;
   Mailbox<Frame> frames;
   TimedHistory<Angulation> angulation;
@@ -163,7 +164,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   Config drawn = config;
   Live* live = options.live;
   std::deque<PlaneLoop> planes;
-  for (Plane& plane : p.planes) planes.emplace_back(plane, drawn, p.world, mirror, step, biplane);
+  for (Plane& plane : p.planes) planes.emplace_back(planes.size(), plane, drawn, p.world, mirror, step, biplane);
   PlaneLoop& a = planes.front();
   PlaneLoop* b = biplane ? &planes[1] : nullptr;
 
@@ -215,7 +216,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     if (live) {
       if (&pl == &a && live->preview.wanted(now)) live->preview.offer(out.bgr, record.seq, record.t_capture_ns, now);
       const MailboxCounters fc = pl.frames.counters();
-      live->status.frameOut(static_cast<std::size_t>(&pl - &planes.front()), record,
+      live->status.frameOut(pl.index, record,
                             {fc.published, n.out, fc.dropped, n.sequence_gaps >= fc.dropped ? n.sequence_gaps - fc.dropped : 0,
                              n.live, n.stale, n.hidden});
     }

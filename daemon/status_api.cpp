@@ -64,6 +64,9 @@ json statusJson(const StatusInputs& in) {
   // Plane A's newest frame at the top: what the room sees now.
   if (last) {
     const json frame = j["planes"][0]["frame"];
+    // How old what the status shows is: no frame for a while is no signal, and the
+    // overlay and registration below are then of the past.
+    j["frame_age_ms"] = static_cast<double>(in.now_ns - last->t_output_ns) / kNsPerMs;
     j["fps"] = j["planes"][0]["fps"];
     j["latency_ms"] = j["planes"][0]["latency_ms"];
     j["overlay"] = {{"state", frame["overlay_state"]}, {"reason", frame["overlay_reason"]}};
@@ -153,9 +156,23 @@ std::string metricsText(const StatusInputs& in) {
         std::pair{"skipped", s.tracker.skipped}, std::pair{"refined", s.tracker.refined},
         std::pair{"accepted", s.tracker.accepted}, std::pair{"failed", s.tracker.failed}})
     out += fmt::format("carmd_registration_total{{outcome=\"{}\"}} {}\n", outcome, n);
-  if (!s.planes.empty() && s.planes[0].last && s.planes[0].last->registration.shown.residual_px) {
-    family(out, "carmd_registration_residual_px", "gauge", "Residual of the pose drawn now.");
-    out += fmt::format("carmd_registration_residual_px {}\n", *s.planes[0].last->registration.shown.residual_px);
+  family(out, "carmd_last_frame_age_seconds", "gauge", "Time since the plane's newest frame left the pipeline.");
+  for (const PlaneSnapshot& p : s.planes)
+    if (p.last)
+      out += fmt::format("carmd_last_frame_age_seconds{{plane=\"{}\"}} {}\n", p.name,
+                         static_cast<double>(in.now_ns - p.last->t_output_ns) / kNsPerS);
+  if (!s.planes.empty() && s.planes[0].last) {
+    const FrameRecord& r = *s.planes[0].last;
+    const bool failed = registrationAttemptFailed(r);
+    family(out, "carmd_registration_state", "gauge",
+           "1 for the registration state of the newest frame (failed: its newest attempt failed).");
+    out += fmt::format("carmd_registration_state{{status=\"{}\"}} 1\n",
+                       failed ? "failed" : std::string(toString(r.registration.shown.status)));
+    // The residual of a pose only while it is the newest attempt's good answer.
+    if (!failed && r.registration.shown.residual_px) {
+      family(out, "carmd_registration_residual_px", "gauge", "Residual of the pose drawn now.");
+      out += fmt::format("carmd_registration_residual_px {}\n", *r.registration.shown.residual_px);
+    }
   }
 
   family(out, "carmd_device_state", "gauge", "1 for each device's current state.");

@@ -91,6 +91,7 @@ TEST(Http, StatusMetricsAndPreviewOfASimulatedRun) {
   EXPECT_GT(s["latency_ms"]["p50"].get<double>(), 0.0);
   EXPECT_GE(s["latency_ms"]["p99"].get<double>(), s["latency_ms"]["p50"].get<double>());
   EXPECT_EQ(s["overlay"]["state"], "live") << s["overlay"];
+  EXPECT_GE(s["frame_age_ms"].get<double>(), 0.0);  // how old what it shows is
   EXPECT_EQ(s["encoding"], "RGB");
   EXPECT_TRUE(s["registration"].contains("status"));
   EXPECT_TRUE(s["mirror"].contains("orbit"));
@@ -109,7 +110,7 @@ TEST(Http, StatusMetricsAndPreviewOfASimulatedRun) {
   const std::string& text = m->body;
   for (const char* family : {"carmd_frames_in_total", "carmd_frames_out_total", "carmd_frames_dropped_total",
                              "carmd_latency_seconds", "carmd_registration_total", "carmd_device_state",
-                             "carmd_render_seconds"})
+                             "carmd_render_seconds", "carmd_last_frame_age_seconds", "carmd_registration_state"})
     EXPECT_NE(text.find(std::string("# TYPE ") + family), std::string::npos) << family;
   EXPECT_NE(text.find("carmd_device_state{role=\"capture\",device=\"simulated fluoroscopy 15 fps\",state=\"running\"} 1"),
             std::string::npos)
@@ -178,6 +179,13 @@ TEST(Http, ControlNeedsTheTokenAndTheServersOwnOrigin) {
   EXPECT_EQ(c.Post("/api/settings", foreign, body, "application/json")->status, 403);
   // A name rebound to 127.0.0.1 (DNS rebinding) is not this server's, on any route.
   EXPECT_EQ(c.Get("/api/status", {{"Host", "attacker.example:" + std::to_string(run.port)}})->status, 403);
+  // Many ranges of one frame would multiply it: no ranges.
+  EXPECT_EQ(c.Get("/api/frame.jpg", {{"Range", "bytes=0-,0-,0-"}})->status, 416);
+  // A body beyond any settings change is refused before it is read whole.
+  EXPECT_EQ(c.Post("/api/settings", run.auth(), std::string(1 << 20, ' '), "application/json")->status, 413);
+  // Nothing refused was applied.
+  ASSERT_FALSE(run.statusWhen([](const json& j) { return framesOut(j) >= 2; }).is_null());
+  EXPECT_EQ(run.status()["encoding"], "RGB");
   // The server's own origin with the token is accepted.
   httplib::Headers own = run.auth();
   own.emplace("Origin", "http://127.0.0.1:" + std::to_string(run.port));
@@ -225,7 +233,13 @@ TEST(Http, SettingsAreCheckedByTheTableAndAppliedWholeToTheNextFrames) {
   const json after = run.statusWhen([](const json& j) { return field(j, "encoding") == "\"GRAY\"" && field(j, "mirror_commands") == "1"; });
   ASSERT_FALSE(after.is_null()) << run.daemon->log();
   EXPECT_EQ(after["roi_radius_mm"], 20.0);
+  // The tilt took the mirror out of alignment and left the orbit where it was.
+  EXPECT_FALSE(after["mirror"]["aligned"].get<bool>()) << after["mirror"];
   (void)azimuth;
+  // A refused change names its own key, also beside a key that is a prefix of it.
+  auto prefixed = post("/api/settings", R"({"overlay.roi": true, "overlay.roi_radius_mm": -1})");
+  ASSERT_EQ(prefixed->status, 400);
+  EXPECT_EQ(json::parse(prefixed->body)["field"], "overlay.roi_radius_mm") << prefixed->body;
   // Switched off: the frames go out alone, saying why.
   ASSERT_EQ(post("/api/settings", R"({"overlay.enabled": false})")->status, 200);
   ASSERT_FALSE(run.statusWhen([](const json& j) { return field(j, "overlay").find("\"hidden\"") != std::string::npos; }).is_null());
@@ -266,6 +280,22 @@ TEST(Http, RefusesPlainRemoteAndReadableTokensAndLivesThroughABusyPort) {
   const CommandResult allowed =
       runCarmd(step + " --set http.port=0 --set 'http.address=\"0.0.0.0\"' --set http.allow_plain_remote=true");
   EXPECT_EQ(allowed.exit_code, 0) << allowed.output;
+  // ... and beyond loopback even reading needs the token (the pictures are the patient's).
+  {
+    DaemonProcess remote_run({"run", "--sim", "--set", "run.pacing=\"realtime\"", "--set", "http.port=0", "--set",
+                              "http.address=\"0.0.0.0\"", "--set", "http.allow_plain_remote=true", "--set",
+                              "http.token_file=\"" + (dir / "token").string() + "\""},
+                             dir / "remote.txt");
+    auto m = remote_run.waitForLog(R"(web page and API on http://0\.0\.0\.0:(\d+)/)");
+    ASSERT_TRUE(m) << remote_run.log();
+    httplib::Client rc("127.0.0.1", std::stoi((*m)[1]));
+    EXPECT_EQ(rc.Get("/api/status")->status, 401);
+    EXPECT_EQ(rc.Get("/metrics")->status, 401);
+    EXPECT_EQ(rc.Get("/api/frame.jpg")->status, 401);
+    EXPECT_EQ(rc.Get("/")->status, 200);  // the page holds nothing of the patient's
+    EXPECT_EQ(rc.Get("/api/status", {{"Authorization", "Bearer " + readToken(dir / "token")}})->status, 200);
+    EXPECT_EQ(remote_run.terminate(), 0);
+  }
 
   fs::permissions(dir / "token", fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read |
                                      fs::perms::others_read);
@@ -309,7 +339,10 @@ TEST(Http, ServesHttpsWithTheSitesCertificate) {
   ASSERT_TRUE(m) << d.log();
   httplib::SSLClient c("127.0.0.1", std::stoi((*m)[1]));
   c.enable_server_certificate_verification(false);
-  auto r = c.Get("/api/status");
+  auto anonymous = c.Get("/api/status");
+  ASSERT_TRUE(anonymous) << httplib::to_string(anonymous.error());
+  EXPECT_EQ(anonymous->status, 401);  // beyond loopback, reading needs the token too
+  auto r = c.Get("/api/status", {{"Authorization", "Bearer " + readToken(dir / "token")}});
   ASSERT_TRUE(r) << httplib::to_string(r.error());
   EXPECT_EQ(r->status, 200);
   EXPECT_EQ(json::parse(r->body)["version"], "0.1.0");

@@ -18,6 +18,8 @@ const HISTORY = 120;
 })();
 
 function token() { return $('token').value.trim(); }
+// Reads carry the token too when there is one (beyond loopback carmd asks for it).
+function authHeaders() { return token() ? { 'Authorization': 'Bearer ' + token() } : {}; }
 
 async function post(path, body) {
   const res = await fetch(path, {
@@ -60,7 +62,7 @@ for (const b of document.querySelectorAll('[data-mirror]')) {
 }
 
 async function loadSettings() {
-  const res = await fetch('/api/settings');
+  const res = await fetch('/api/settings', { headers: authHeaders() });
   if (!res.ok) return;
   const settings = await res.json();
   for (const el of document.querySelectorAll('[data-key]')) {
@@ -77,7 +79,7 @@ async function previewLoop() {
   let after = 0;
   for (;;) {
     try {
-      const res = await fetch('/api/frame.jpg?after=' + after, { cache: 'no-store' });
+      const res = await fetch('/api/frame.jpg?after=' + after, { cache: 'no-store', headers: authHeaders() });
       if (res.ok) {
         after = Number(res.headers.get('X-Carmd-Number')) || after;
         const url = URL.createObjectURL(await res.blob());
@@ -88,9 +90,11 @@ async function previewLoop() {
         if (old.startsWith('blob:')) URL.revokeObjectURL(old);
         $('preview-info').textContent = 'frame ' + img.dataset.seq;
       } else {
+        after = 0;  // carmd restarted (its previews count from 1 again) or has none yet
         await new Promise((r) => setTimeout(r, 500));
       }
     } catch (e) {
+      after = 0;
       await new Promise((r) => setTimeout(r, 1000));
     }
   }
@@ -162,14 +166,21 @@ function deviceRows(devices) {
 
 async function poll() {
   try {
-    const res = await fetch('/api/status', { cache: 'no-store' });
+    const res = await fetch('/api/status', { cache: 'no-store', headers: authHeaders() });
     const s = await res.json();
     $('version').textContent = s.version;
     badge($('phase'), s.phase, s.phase === 'running' ? 'running' : 'stopped');
     $('uptime').textContent = 'up ' + fmt(s.uptime_s, 0) + ' s';
     deviceRows(s.devices || {});
-    if (s.overlay) badge($('overlay-state'), 'overlay ' + s.overlay.state + (s.overlay.reason ? ': ' + s.overlay.reason : ''), s.overlay.state);
-    if (s.registration) badge($('registration-state'), 'registration ' + s.registration.status, s.registration.status);
+    // What the badges say is of the newest frame: with none for a second, it is old news.
+    const silent = s.frame_age_ms !== undefined && s.frame_age_ms > 1000;
+    if (silent) {
+      badge($('overlay-state'), 'no frames for ' + fmt(s.frame_age_ms / 1000, 0) + ' s', 'lost');
+      badge($('registration-state'), 'registration: no current frame', 'stale');
+    } else {
+      if (s.overlay) badge($('overlay-state'), 'overlay ' + s.overlay.state + (s.overlay.reason ? ': ' + s.overlay.reason : ''), s.overlay.state);
+      if (s.registration) badge($('registration-state'), 'registration ' + s.registration.status, s.registration.status);
+    }
     const a = s.angulation;
     if (a) kv($('angulation'), [['primary', fmt(a.primary_deg) + '°'], ['secondary', fmt(a.secondary_deg) + '°'],
                                 ['SID', fmt(a.sid_mm, 0) + ' mm'], ['SOD', fmt(a.sod_mm, 0) + ' mm'],
@@ -183,7 +194,7 @@ async function poll() {
     for (const k of Object.keys(series)) while (series[k].length > HISTORY) series[k].shift();
     plot($('fps-plot'), series.fps, '#5fd35f');
     plot($('registration-plot'), series.residual, '#d6a84a');
-    if (s.planes && s.planes[0]) {
+    if (s.planes && s.planes[0] && s.latency_ms) {
       histogram($('latency-histogram'), s.planes[0].latency_histogram);
       $('latency-text').textContent = 'p50 ' + fmt(s.latency_ms.p50) + ' ms, p99 ' + fmt(s.latency_ms.p99) + ' ms';
     }

@@ -44,8 +44,9 @@ if grep -q 'carmd.systemd=1' /proc/cmdline; then
   # Not a container (the host image's marker would keep udev from running).
   rm -f /newroot/.dockerenv
   mkdir -p /newroot/opt/carmd-check
-  cp "/newroot$HIL_DEB" /newroot/opt/carmd-check/carmd.deb
-  cp "/newroot$HIL_COMMAND" /newroot/opt/carmd-check/check.sh
+  cp "/newroot$HIL_DEB" /newroot/opt/carmd-check/carmd.deb &&
+    cp "/newroot$HIL_COMMAND" /newroot/opt/carmd-check/check.sh ||
+    { echo "carmd-hil: --systemd needs the package and a check script's path ($HIL_COMMAND)"; finish 126; }
   mount -t proc proc /newroot/proc
   mount -t sysfs sysfs /newroot/sys
   mount -t devtmpfs devtmpfs /newroot/dev
@@ -65,6 +66,8 @@ UNIT
 [Unit]
 Description=carmd's service test (tests/deploy/service-check.sh)
 After=basic.target
+# A check that dies before its result still ends the VM (no result: the host fails).
+FailureAction=poweroff-force
 [Service]
 Type=oneshot
 ExecStart=/bin/sh /opt/carmd-check/check.sh

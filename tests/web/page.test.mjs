@@ -58,10 +58,18 @@ try {
   });
   const page = await browser.newPage({ viewport: { width: 1400, height: 1000 } });
   const consoleErrors = [];
-  page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
+  // A 503 of /api/frame.jpg is "no preview made yet" (a slow machine's first
+  // seconds): the page waits and asks again; it is neither an error nor a refusal.
+  const previewNotYet = (text) => /503/.test(text) && /frame\.jpg/.test(text);
+  page.on('console', (m) => {
+    const where = m.location() ? m.location().url || '' : '';
+    if (m.type() === 'error' && !previewNotYet(m.text() + ' ' + where)) consoleErrors.push(m.text() + ' ' + where);
+  });
   page.on('pageerror', (e) => consoleErrors.push('page error: ' + e.message));
   const refused = [];
-  page.on('response', (r) => { if (r.status() >= 400) refused.push(r.status() + ' ' + r.url()); });
+  page.on('response', (r) => {
+    if (r.status() >= 400 && !(r.status() === 503 && r.url().includes('/api/frame.jpg'))) refused.push(r.status() + ' ' + r.url());
+  });
 
   await page.goto(base + '/');
   // The preview: a frame, then a different one.
