@@ -54,13 +54,16 @@ if grep -q 'carmd.systemd=1' /proc/cmdline; then
   chroot /newroot /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin DEBIAN_FRONTEND=noninteractive \
     dpkg -i /opt/carmd-check/carmd.deb > /dev/console 2>&1 || { echo "carmd-hil: dpkg -i failed"; finish 126; }
   # The suite's site drop-in for this machine: the simulator as the devices, a
-  # smaller world and a longer start (TCG emulates the CPU), the recording kept.
+  # smaller world, the recording kept, and longer start and stop limits: TCG
+  # emulates the CPU, tens of times slower (a stop that takes 0.3 s natively took
+  # 18-25 s here, the summary written within the first second).
   mkdir -p /newroot/etc/systemd/system/carmd.service.d
   cat > /newroot/etc/systemd/system/carmd.service.d/vm.conf <<'UNIT'
 [Service]
 ExecStart=
 ExecStart=/usr/bin/carmd run --sim --config /etc/carmd/carmd.toml --set sim.volume_dim=128 --record /var/lib/carmd/rec --overwrite
 TimeoutStartSec=600s
+TimeoutStopSec=120s
 UNIT
   cat > /newroot/etc/systemd/system/carmd-check.service <<'UNIT'
 [Unit]
