@@ -49,6 +49,13 @@ struct PlaneLoop {
   Compositor compositor;
   RunCounters n;
 
+  // What the summary and the live status report of the plane (LiveStatus's form).
+  PlaneCounters counters() const {
+    const MailboxCounters fc = frames.counters();
+    return {fc.published, n.out, fc.dropped, n.sequence_gaps >= fc.dropped ? n.sequence_gaps - fc.dropped : 0,
+            n.live, n.stale, n.hidden};
+  }
+
   // Every sequence number missing at the output is a lost frame, whether the
   // source skipped it or the mailbox overwrote it.
   void countSequence(const Frame& f) {
@@ -95,17 +102,18 @@ nlohmann::json layerSummary(const LayerRenderer& renderer) {
 nlohmann::json planeSummary(const PlaneLoop& pl) {
   const MailboxCounters fc = pl.frames.counters();
   const RunCounters& n = pl.n;
+  const PlaneCounters c = pl.counters();
   return {
-      {"frames_in", fc.published},
-      {"frames_out", n.out},
+      {"frames_in", c.frames_in},
+      {"frames_out", c.frames_out},
       {"dropped", n.sequence_gaps},
-      {"dropped_mailbox", fc.dropped},
-      {"dropped_at_source", n.sequence_gaps >= fc.dropped ? n.sequence_gaps - fc.dropped : 0},
+      {"dropped_mailbox", c.dropped_mailbox},
+      {"dropped_at_source", c.dropped_at_source},
       {"left_in_mailbox", fc.published - fc.taken - fc.dropped},
       {"latency_ms", {{"p50", percentile(n.latencies_ms, 0.50)},
                       {"p95", percentile(n.latencies_ms, 0.95)},
                       {"p99", percentile(n.latencies_ms, 0.99)}}},
-      {"overlay_states", {{"live", n.live}, {"stale", n.stale}, {"hidden", n.hidden}}},
+      {"overlay_states", {{"live", c.live}, {"stale", c.stale}, {"hidden", c.hidden}}},
       {"angulation_samples", pl.angulation.counters().published},
   };
 }
@@ -215,10 +223,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     if (&pl == &a && service.statusDue(now)) service.frameOut(now, serviceStatus(a.n.out, record));
     if (live) {
       if (&pl == &a && live->preview.wanted(now)) live->preview.offer(out.bgr, record.seq, record.t_capture_ns, now);
-      const MailboxCounters fc = pl.frames.counters();
-      live->status.frameOut(pl.index, record,
-                            {fc.published, n.out, fc.dropped, n.sequence_gaps >= fc.dropped ? n.sequence_gaps - fc.dropped : 0,
-                             n.live, n.stale, n.hidden});
+      live->status.frameOut(pl.index, record, pl.counters());
     }
     if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
   };
