@@ -8,6 +8,9 @@ namespace carmd {
 using TimeNs = std::int64_t;
 
 TimeNs monotonicNowNs();
+// The wall-clock (CLOCK_REALTIME, ns since the Unix epoch) instant of a monotonic
+// one, by the two clocks' offset now: for peers that stamp in wall time (OpenIGTLink).
+TimeNs wallClockFromMonotonicNs(TimeNs monotonic_ns);
 
 // The period of a stream at `rate_hz`, rounded to the nanosecond: every user of a
 // rate (sources and the step-mode pipeline) must agree on it.

@@ -15,6 +15,11 @@ add_library(carmd_daemon
   preview.cpp
   status_api.cpp
   http_server.cpp
+  # OpenIGTLink (Debian's libopenigtlink 1.11 packs and unpacks the messages)
+  igtl_messages.cpp
+  igtl_reader.cpp
+  igtl_feed.cpp
+  igtl_server.cpp
   progress_printer.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp
 )
@@ -31,7 +36,10 @@ add_custom_command(
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers
          spdlog::spdlog tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json ${OpenCV_LIBS}
-  PRIVATE PkgConfig::SYSTEMD PkgConfig::HTTPLIB)
+  PRIVATE PkgConfig::SYSTEMD PkgConfig::HTTPLIB OpenIGTLink)
+# OpenIGTLink 1.11's CMake is old-style: its headers and library directory by hand.
+target_include_directories(carmd_daemon SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIRS})
+target_link_directories(carmd_daemon PUBLIC ${OpenIGTLink_LIBRARY_DIRS})
 target_compile_definitions(carmd_daemon PRIVATE CARMD_VERSION="${PROJECT_VERSION}")
 
 # The binary also carries the `carmd bench` subcommands (bench/, built after daemon/).

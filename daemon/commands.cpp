@@ -29,6 +29,7 @@
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
 #include "daemon/http_server.hpp"
+#include "daemon/igtl_server.hpp"
 #include "daemon/live.hpp"
 
 namespace carmd {
@@ -67,14 +68,16 @@ std::vector<std::pair<std::string, std::string>> overridesFrom(const RunFlags& f
 
 }  // namespace
 
-// The surfaces of a run: its Live state and, when [http] is on, the server that
-// shows it; made before the long start-up work, so that work is seen too.
+// The surfaces of a run: its Live state and, when [http] and [igtl] are on, the
+// servers that show it; made before the long start-up work, so that work is seen too.
 struct Surfaces {
   explicit Surfaces(const Config& config) : live(config) {
     if (config.http.enabled) http.emplace(config.http, live);
+    if (config.igtl.enabled) igtl.emplace(config.igtl, live);
   }
   Live live;
   std::optional<HttpServer> http;  // declared after `live`: stopped before it goes
+  std::optional<IgtlServer> igtl;
 };
 
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {

@@ -70,6 +70,9 @@ class Compositor {
   OutputFrame compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                       const Geometry& geometry, const TrackedRegistration& registration);
 
+  // Moves the spot of interest (model frame): the mirror orbits it, the ROI is about it.
+  void setSpotOfInterest(const Eigen::Vector3d& soi_model_mm) { soi_ = soi_model_mm; }
+
  private:
   // What the 3D layer step drew.
   struct LayerOutcome {

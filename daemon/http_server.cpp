@@ -126,7 +126,7 @@ std::string hostName(const std::string& host) {
 
 StatusInputs statusInputs(Live& live) {
   return {live.status.snapshot(), live.status.devices(), live.status.deviceStates(), live.preview.counters(),
-          monotonicNowNs()};
+          live.igtl.stats(), monotonicNowNs()};
 }
 
 // A JSON value as the TOML value text the configuration table reads.

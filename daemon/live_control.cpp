@@ -66,6 +66,18 @@ std::optional<LiveControl::SettingsChange> LiveControl::takeSettings() {
   return change;
 }
 
+void LiveControl::spotOfInterest(const Eigen::Vector3d& patient_mm) {
+  std::lock_guard lock(mutex_);
+  soi_ = patient_mm;
+}
+
+std::optional<Eigen::Vector3d> LiveControl::takeSpotOfInterest() {
+  std::lock_guard lock(mutex_);
+  std::optional<Eigen::Vector3d> out;
+  out.swap(soi_);
+  return out;
+}
+
 std::vector<MirrorInput> LiveControl::takeMirrorCommands() {
   return commands_.drainUntil(std::numeric_limits<TimeNs>::max());
 }

@@ -42,6 +42,9 @@ class LiveControl {
   // The current value of a live key (TOML text).
   std::string value(const std::string& key) const;
   void mirror(MirrorAction action, double a = 0.0, double b = 0.0);
+  // Moves the spot of interest (the mirror's orbit centre and the ROI's) to a
+  // patient point (LPS mm); the newest one sent wins.
+  void spotOfInterest(const Eigen::Vector3d& patient_mm);
 
   // The frame loop: the settings as changed since the last call, and the keys the
   // changes named (in order, repeats kept once), if any.
@@ -52,6 +55,8 @@ class LiveControl {
   std::optional<SettingsChange> takeSettings();
   // Every mirror command sent since the last call, oldest first.
   std::vector<MirrorInput> takeMirrorCommands();
+  // The spot of interest sent since the last call, if any.
+  std::optional<Eigen::Vector3d> takeSpotOfInterest();
   std::uint64_t mirrorCommands() const { return commands_.counters().published; }
 
  private:
@@ -59,6 +64,7 @@ class LiveControl {
   Config current_;
   std::vector<std::string> changed_;
   EventQueue<MirrorInput> commands_{256};
+  std::optional<Eigen::Vector3d> soi_;
 };
 
 }  // namespace carmd

@@ -184,6 +184,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   std::unique_ptr<Recorder> recorder;
   if (options.record_dir) recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite);
   std::uint64_t paired = 0;
+  Eigen::Matrix4d shown_pose = p.world.machine_pose;  // model -> patient, as last drawn
   const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);
   const TimeNs t_start = monotonicNowNs();
   ServiceNotifier service;  // systemd: READY=1, STATUS=, WATCHDOG=1 (a no-op elsewhere)
@@ -192,6 +193,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     std::vector<std::string> names;
     for (const PlaneLoop& pl : planes) names.push_back(pl.plane.name);
     live->status.runStarted(std::move(names), &p.devices, tracker != nullptr);
+    live->igtl.runStarted(model);
   }
   // However the loop ends (an error included), readers stop reading the devices
   // before the pipeline that owns them goes.
@@ -224,6 +226,13 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     if (live) {
       if (&pl == &a && live->preview.wanted(now)) live->preview.offer(out.bgr, record.seq, record.t_capture_ns, now);
       live->status.frameOut(pl.index, record, pl.counters());
+      if (&pl == &a && live->igtl.connected()) {  // OpenIGTLink: plane A's frames
+        if (live->igtl.imageDue(now))
+          live->igtl.offer(IgtlPictures{record, out.bgr.clone(), live->igtl.fluoroWanted() ? frame.image : GreyImage{}},
+                           now);
+        else
+          live->igtl.offer(record);
+      }
     }
     if (recorder) recorder->write(std::move(out.bgr), std::move(out.record));
   };
@@ -279,6 +288,11 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
           mirror.apply(e);
           ++applied;
         }
+        // A spot of interest sent in the patient frame, into the model's by the pose last drawn.
+        if (auto soi = live->control.takeSpotOfInterest()) {
+          const Eigen::Vector3d in_model = transformPoint(Eigen::Matrix4d(shown_pose.inverse()), *soi);
+          for (PlaneLoop& pl : planes) pl.compositor.setSpotOfInterest(in_model);
+        }
       }
       // The mirror moves by the input stamped up to this instant (plane A's, else B's).
       for (const MirrorInput& e : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns)) {
@@ -290,6 +304,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       if (fa && geo_a.view && geo_a.state == OverlayState::Live) shots.push_back({*fa, *geo_a.view});
       if (fb && geo_b.view && geo_b.state == OverlayState::Live && (pair || !fa)) shots.push_back({*fb, *geo_b.view});
       const TrackedRegistration registration = registrationFor(tracker.get(), p.world.machine_pose, shots, step);
+      shown_pose = registration.shown.pose;
 
       if (live) {
         if (tracker) live->status.trackerStats(tracker->stats());

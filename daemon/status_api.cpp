@@ -38,6 +38,26 @@ json planeJson(const PlaneSnapshot& p) {
   return j;
 }
 
+json igtlJson(const IgtlStats& g, TimeNs now_ns) {
+  json clients = json::array();
+  for (const IgtlClientStats& c : g.clients)
+    clients.push_back({{"peer", c.peer},
+                       {"connected_s", static_cast<double>(now_ns - c.t_connected_ns) / kNsPerS},
+                       {"messages_sent", c.messages_sent},
+                       {"bytes_sent", c.bytes_sent},
+                       {"dropped", c.dropped},
+                       {"queued", c.queued},
+                       {"received", c.received},
+                       {"unknown", c.unknown},
+                       {"crc_errors", c.crc_errors},
+                       {"malformed", c.malformed},
+                       {"streaming", {{"images", c.images}, {"transforms", c.transforms}}}});
+  return {{"listening", g.listening},        {"port", g.port},
+          {"accepted", g.accepted},          {"refused", g.refused},
+          {"dropped_clients", g.dropped_clients}, {"frames_offered", g.frames_offered},
+          {"frames_superseded", g.frames_superseded}, {"clients", clients}};
+}
+
 }  // namespace
 
 json statusJson(const StatusInputs& in) {
@@ -59,6 +79,7 @@ json statusJson(const StatusInputs& in) {
       {"mirror_commands", s.mirror_commands},
       {"preview", {{"offered", in.preview.offered}, {"encoded", in.preview.encoded},
                    {"superseded", in.preview.superseded}}},
+      {"igtl", igtlJson(in.igtl, in.now_ns)},
       {"progress", nullptr},
   };
   // Plane A's newest frame at the top: what the room sees now.
@@ -186,6 +207,17 @@ std::string metricsText(const StatusInputs& in) {
   family(out, "carmd_preview_frames_total", "counter", "Preview frames, by what became of them.");
   out += fmt::format("carmd_preview_frames_total{{outcome=\"encoded\"}} {}\n", in.preview.encoded);
   out += fmt::format("carmd_preview_frames_total{{outcome=\"superseded\"}} {}\n", in.preview.superseded);
+
+  family(out, "carmd_igtl_clients", "gauge", "OpenIGTLink clients connected.");
+  out += fmt::format("carmd_igtl_clients {}\n", in.igtl.clients.size());
+  family(out, "carmd_igtl_clients_dropped_total", "counter", "OpenIGTLink clients dropped (dead, stuck, oversize).");
+  out += fmt::format("carmd_igtl_clients_dropped_total {}\n", in.igtl.dropped_clients);
+  family(out, "carmd_igtl_messages_total", "counter",
+         "OpenIGTLink messages per client: sent, or replaced in its queue by a newer one.");
+  for (const IgtlClientStats& c : in.igtl.clients) {
+    out += fmt::format("carmd_igtl_messages_total{{peer=\"{}\",outcome=\"sent\"}} {}\n", label(c.peer), c.messages_sent);
+    out += fmt::format("carmd_igtl_messages_total{{peer=\"{}\",outcome=\"replaced\"}} {}\n", label(c.peer), c.dropped);
+  }
   return out;
 }
 

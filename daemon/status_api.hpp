@@ -5,6 +5,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "daemon/igtl_feed.hpp"
 #include "daemon/live_status.hpp"
 #include "daemon/preview.hpp"
 
@@ -17,6 +18,7 @@ struct StatusInputs {
   nlohmann::json devices;  // LiveStatus::devices()
   std::vector<std::pair<std::string, DeviceStatus>> device_states;
   PreviewCounters preview;
+  IgtlStats igtl;
   TimeNs now_ns = 0;
 };
 

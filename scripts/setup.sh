@@ -17,6 +17,9 @@ packages=(
   # daemon plumbing; libsystemd for sd_notify and the journal
   libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev libsystemd-dev
   libcpp-httplib-dev  # the status and control API, metrics and web page (HTTP, HTTPS)
+  # OpenIGTLink to navigation workstations: the reference library, and its example
+  # programs (as source) that the tests build and run as the other side
+  libopenigtlink-dev openigtlink-examples
   # the service and its package: systemd-analyze checks the unit, cpack's
   # dpkg-shlibdeps (dpkg-dev) finds the package's dependencies and needs `file`
   systemd dpkg-dev file

@@ -42,6 +42,29 @@ target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carm
 add_dependencies(carmd_e2e_tests carmd)
 gtest_discover_tests(carmd_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
 
+# OpenIGTLink: golden bytes of every message carmd sends, placement properties and
+# the reader's framing (unit); the daemon against the reference library's own
+# example client (Debian openigtlink-examples, built here from its source) and a
+# Slicer-like client speaking header version 2 (e2e).
+add_executable(carmd_igtl_tests test_igtl.cpp)
+target_link_libraries(carmd_igtl_tests PRIVATE carmd_daemon OpenIGTLink GTest::gtest_main)
+target_include_directories(carmd_igtl_tests SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIRS})
+gtest_discover_tests(carmd_igtl_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
+set(CARMD_IGTL_EXAMPLES /usr/share/doc/openigtlink-examples/examples)
+add_executable(igtl_receive_client ${CARMD_IGTL_EXAMPLES}/Receiver/ReceiveClient.cxx)
+target_include_directories(igtl_receive_client SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIRS})
+target_compile_options(igtl_receive_client PRIVATE -w)  # the library's example, as shipped
+target_link_libraries(igtl_receive_client PRIVATE OpenIGTLink)
+add_executable(carmd_igtl_e2e_tests test_igtl_e2e.cpp)
+target_link_libraries(carmd_igtl_e2e_tests PRIVATE carmd_core nlohmann_json::nlohmann_json GTest::gtest_main
+                                                   ${OpenCV_LIBS} PkgConfig::HTTPLIB OpenIGTLink)
+target_include_directories(carmd_igtl_e2e_tests SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIRS})
+target_compile_definitions(carmd_igtl_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>"
+                           IGTL_RECEIVE_CLIENT="$<TARGET_FILE:igtl_receive_client>")
+add_dependencies(carmd_igtl_e2e_tests carmd igtl_receive_client)
+gtest_discover_tests(carmd_igtl_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
+
 # C-arm angulation protocol and links (drivers/angulation_*): golden frames, deframer
 # robustness, and real pseudo-terminal and loopback UDP links.
 add_executable(carmd_angulation_tests test_angulation_link.cpp)

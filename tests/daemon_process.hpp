@@ -25,8 +25,12 @@ namespace carmd::test {
 class DaemonProcess {
  public:
   // Runs `CARMD_BIN args...` with stdout and stderr into `log`.
-  DaemonProcess(const std::vector<std::string>& args, std::filesystem::path log) : log_(std::move(log)) {
-    std::vector<std::string> argv_s{CARMD_BIN};
+  DaemonProcess(const std::vector<std::string>& args, std::filesystem::path log)
+      : DaemonProcess(CARMD_BIN, args, std::move(log)) {}
+  // Runs another program (a peer of carmd's: a client, a server) the same way.
+  DaemonProcess(const std::string& program, const std::vector<std::string>& args, std::filesystem::path log)
+      : log_(std::move(log)) {
+    std::vector<std::string> argv_s{program};
     argv_s.insert(argv_s.end(), args.begin(), args.end());
     std::vector<char*> argv;
     for (std::string& a : argv_s) argv.push_back(a.data());
@@ -35,7 +39,7 @@ class DaemonProcess {
     posix_spawn_file_actions_init(&fa);
     posix_spawn_file_actions_addopen(&fa, 1, log_.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
     posix_spawn_file_actions_adddup2(&fa, 1, 2);
-    if (posix_spawn(&pid_, CARMD_BIN, &fa, nullptr, argv.data(), environ) != 0) pid_ = -1;
+    if (posix_spawn(&pid_, program.c_str(), &fa, nullptr, argv.data(), environ) != 0) pid_ = -1;
     posix_spawn_file_actions_destroy(&fa);
   }
   ~DaemonProcess() {
