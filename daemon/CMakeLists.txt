@@ -21,6 +21,8 @@ add_library(carmd_daemon
   igtl_feed.cpp
   igtl_server.cpp
   progress_printer.cpp
+  # carmd pacs: DICOM networking with the PACS (drivers/pacs_*), the send queue in a run
+  pacs_command.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp
 )
 # The web page, built into the binary.
@@ -36,7 +38,7 @@ add_custom_command(
 target_link_libraries(carmd_daemon
   PUBLIC carmd_core carmd_sim carmd_render carmd_registration carmd_drivers
          spdlog::spdlog tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json ${OpenCV_LIBS}
-  PRIVATE PkgConfig::SYSTEMD PkgConfig::HTTPLIB OpenIGTLink)
+  PRIVATE PkgConfig::SYSTEMD PkgConfig::HTTPLIB CLI11::CLI11 OpenIGTLink)
 # OpenIGTLink 1.11's CMake is old-style: its headers and library directory by hand.
 target_include_directories(carmd_daemon SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIRS})
 target_link_directories(carmd_daemon PUBLIC ${OpenIGTLink_LIBRARY_DIRS})

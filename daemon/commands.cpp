@@ -31,6 +31,7 @@
 #include "daemon/http_server.hpp"
 #include "daemon/igtl_server.hpp"
 #include "daemon/live.hpp"
+#include "daemon/pacs_command.hpp"
 
 namespace carmd {
 namespace {
@@ -86,7 +87,10 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   options.live = &surfaces.live;
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) options.volume = readVolume(*flags.volume_path);
-  return flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
+  PacsAutoSend pacs(options.config.pacs);  // [pacs]: the finished recording goes to the PACS
+  const int rc = flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
+  if (rc == 0 && options.record_dir) pacs.recordingFinished(*options.record_dir);
+  return rc;
 }
 
 int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_paths,
@@ -121,7 +125,10 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
                          report["status"].get<std::string>() + ")";
     spdlog::info("start pose: {}", replay.pose_source);
   }
-  return runReplay(replay, stop);
+  PacsAutoSend pacs(replay.run.config.pacs);
+  const int rc = runReplay(replay, stop);
+  if (rc == 0 && replay.run.record_dir) pacs.recordingFinished(*replay.run.record_dir);
+  return rc;
 }
 
 int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,

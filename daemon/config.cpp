@@ -58,6 +58,7 @@ OptionList describe(Config& c) {
   v.section("render").field("egl_device", c.egl_device,
                             "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works", Range{-1, 64});
   v.section("http", "the status and control API and its web page (docs/http-api.md)").fields(c.http);
+  v.section("pacs", "sending finished recordings to the PACS (docs/pacs.md)").fields(c.pacs);
   v.section("igtl", "the OpenIGTLink server for navigation workstations (docs/openigtlink.md)").fields(c.igtl);
   return v;
 }

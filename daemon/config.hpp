@@ -17,6 +17,7 @@
 #include "core/mirror_controller.hpp"
 #include "core/options.hpp"
 #include "daemon/http_options.hpp"
+#include "daemon/pacs_options.hpp"
 #include "daemon/igtl_options.hpp"
 #include "drivers/angulation_link.hpp"
 #include "drivers/v4l2_capture.hpp"
@@ -200,6 +201,7 @@ struct Config {
   drivers::UdpAngulationConfig udp_b = daemonDefaults<drivers::UdpAngulationConfig>([](auto& o) { o.port = 5006; });
   drivers::V4l2OutputOptions v4l2_output_b;
   HttpOptions http;
+  PacsOptions pacs;
   IgtlOptions igtl;
 };
 

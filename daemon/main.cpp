@@ -18,6 +18,7 @@
 #include "daemon/commands.hpp"
 #include "daemon/journal.hpp"
 #include "daemon/progress_printer.hpp"
+#include "daemon/pacs_command.hpp"
 #include "daemon/register.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "render/egl_context.hpp"
@@ -230,6 +231,10 @@ int main(int argc, char** argv) {
   feed_cmd->add_option("--config", feed_config, "TOML file over the embedded default (carm, carm.move)")
       ->check(CLI::ExistingFile);
 
+  // carmd pacs (send, store, fetch, listen, queue, echo)
+  PacsCli pacs_cli;
+  addPacsCommands(app, pacs_cli);
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -280,6 +285,10 @@ int main(int argc, char** argv) {
       return report["status"] == "failed" ? 1 : 0;
     }
     if (*export_cmd) return commandSimExport(exp);
+    if (pacs_cli.selected()) {
+      installSignalHandlers();
+      return runPacsCommand(pacs_cli, g_stop);
+    }
     if (*feed_cmd) {
       installSignalHandlers();
       return commandSimAngulation(feed_udp, feed_serial, feed_baud, feed_rate, feed_seconds, feed_config, g_stop);

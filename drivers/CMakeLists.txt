@@ -34,11 +34,16 @@ add_library(carmd_drivers
   # V4L2 frame grabber capture and V4L2 output (e.g. v4l2loopback).
   v4l2_capture.cpp
   v4l2_output.cpp
+  # DICOM networking with the PACS (DCMTK DcmSCU/DcmSCP): C-STORE, C-FIND + C-GET, a
+  # C-STORE SCP; a recording as a multi-frame Secondary Capture; the send queue.
+  pacs_net.cpp
+  pacs_export.cpp
+  pacs_queue.cpp
 )
 # hid_describe.hpp names nlohmann::json in its interface; OpenCV decodes MJPEG grabbers;
 # zlib computes the angulation protocol's CRC-32.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
-                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB
+                                    PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB spdlog::spdlog
                                             ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY})
 target_include_directories(carmd_drivers SYSTEM PRIVATE ${CARMD_NIFTI_INCLUDE_DIR})
 

@@ -25,6 +25,9 @@ packages=(
   systemd dpkg-dev file
   # DICOM; zlib for MetaImage/NRRD/NIfTI compressed volumes
   libdcmtk-dev zlib1g-dev
+  # the PACS tests: a real PACS (Orthanc, started by the test on loopback) and DCMTK's
+  # command-line tools (storescu feeds carmd's C-STORE listener)
+  orthanc dcmtk
   libnifti2-dev  # NIfTI-1/NIfTI-2 volumes (drivers/volume_nifti.cpp); pulls libniftiio-dev's headers
   # VTK .vtp centerlines: expat is the XML tokenizer
   libexpat1-dev

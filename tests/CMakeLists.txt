@@ -65,6 +65,15 @@ target_compile_definitions(carmd_igtl_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE
 add_dependencies(carmd_igtl_e2e_tests carmd igtl_receive_client)
 gtest_discover_tests(carmd_igtl_e2e_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
 
+# carmd pacs against a real Orthanc (Debian orthanc, started by the test on loopback)
+# and carmd's C-STORE SCP fed by DCMTK's storescu; skipped, saying why, without them.
+add_executable(carmd_pacs_tests test_pacs.cpp)
+target_link_libraries(carmd_pacs_tests PRIVATE carmd_core nlohmann_json::nlohmann_json GTest::gtest_main ${OpenCV_LIBS}
+                                               PkgConfig::HTTPLIB DCMTK::DCMTK)
+target_compile_definitions(carmd_pacs_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
+add_dependencies(carmd_pacs_tests carmd)
+gtest_discover_tests(carmd_pacs_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS e2e TIMEOUT 600)
+
 # C-arm angulation protocol and links (drivers/angulation_*): golden frames, deframer
 # robustness, and real pseudo-terminal and loopback UDP links.
 add_executable(carmd_angulation_tests test_angulation_link.cpp)
