@@ -48,7 +48,8 @@ struct IgtlStats {
   bool listening = false;
   int port = 0;
   std::vector<IgtlClientStats> clients;
-  std::uint64_t accepted = 0, refused = 0, dropped_clients = 0;  // dropped: dead, stuck or oversize
+  std::uint64_t accepted = 0, refused = 0, closed_clients = 0;  // closed: by the client
+  std::uint64_t dropped_clients = 0;  // by carmd: dead, stuck, oversize, or a socket error
   std::uint64_t frames_offered = 0, frames_superseded = 0;       // records and pictures replaced before the server took them
 };
 

@@ -40,6 +40,13 @@ Eigen::Vector3d rasFromLps(const Eigen::Vector3d& p) { return {0.0 - p.x(), 0.0 
 
 Eigen::Matrix4d rasFromLps(const Eigen::Matrix4d& m) { return (kFlip * m * kFlip).array() + 0.0; }
 
+Eigen::Matrix4d sourcePose(const CarmView& v) {
+  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+  m.block<3, 3>(0, 0) = v.R.transpose();
+  m.block<3, 1>(0, 3) = v.source;
+  return m;
+}
+
 ImagePlacement detectorPlacement(const CarmView& view) {
   const Eigen::Vector3d o = view.detectorPoint(0, 0);
   const Eigen::Vector3d dc = view.detectorPoint(1, 0) - o;

@@ -26,6 +26,10 @@ enum class StatusCode : std::uint16_t {
   ShuttingDown = 19,
 };
 
+// The X-ray source's pose (LPS): at the focal spot, its axes the rows of the view's
+// rotation R (-u, v, the beam): a proper rotation, x against the detector's columns.
+Eigen::Matrix4d sourcePose(const CarmView& view);
+
 // LPS <-> RAS: x and y change sign (the same map both ways).
 Eigen::Vector3d rasFromLps(const Eigen::Vector3d& p);
 // A rigid map between two LPS frames, as the same map between their RAS twins.

@@ -5,6 +5,8 @@
 #include <igtlMessageHeader.h>
 #include <igtlPointMessage.h>
 #include <igtlTransformMessage.h>
+#include <igtl_point.h>
+#include <igtl_transform.h>
 #include <igtl_util.h>
 
 #include <cstring>
@@ -120,8 +122,10 @@ std::optional<Message> Reader::next() {
   return m;
 }
 
+// The library's UnpackBody reads a fixed size whatever the body holds: a body of
+// another size is refused here, before it is handed over.
 std::optional<Eigen::Matrix4d> unpackTransform(const Message& m) {
-  if (m.header.type != "TRANSFORM" || !m.crc_ok) return std::nullopt;
+  if (m.header.type != "TRANSFORM" || !m.crc_ok || m.content.size() != IGTL_TRANSFORM_SIZE) return std::nullopt;
   auto msg = unpack<::igtl::TransformMessage>(m);
   if (!msg) return std::nullopt;
   ::igtl::Matrix4x4 f;
@@ -133,7 +137,8 @@ std::optional<Eigen::Matrix4d> unpackTransform(const Message& m) {
 }
 
 std::optional<Eigen::Vector3d> unpackPoint(const Message& m) {
-  if (m.header.type != "POINT" || !m.crc_ok) return std::nullopt;
+  if (m.header.type != "POINT" || !m.crc_ok || m.content.empty() || m.content.size() % IGTL_POINT_ELEMENT_SIZE != 0)
+    return std::nullopt;
   auto msg = unpack<::igtl::PointMessage>(m);
   if (!msg || msg->GetNumberOfPointElement() < 1) return std::nullopt;
   ::igtl::PointElement::Pointer e;

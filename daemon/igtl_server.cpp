@@ -39,6 +39,14 @@ constexpr const char* kSoi = "carmd-soi";
 constexpr TimeNs kStatusPeriodNs = kNsPerS;
 constexpr TimeNs kImageWaitNs = 3 * kNsPerS;  // a GET_IMAGE before any picture waits this long for one
 constexpr int kTickMs = 100;
+constexpr double kMaxPatientMm = 10'000.0;        // a spot of interest farther out is no patient's
+constexpr std::size_t kMaxReadPerWake = 256 * 1024;  // one client's bytes per poll turn: the others get theirs
+
+// What a client can repeat at will is logged the 1st, 10th, 100th... time.
+bool worthLogging(std::uint64_t n) {
+  while (n >= 10 && n % 10 == 0) n /= 10;
+  return n == 1;
+}
 
 Bytes shared(std::string s) { return std::make_shared<const std::string>(std::move(s)); }
 
@@ -57,17 +65,6 @@ igtl::StatusCode statusCode(DeviceState s) {
 
 // A device's STATUS name: "carmd-" and its role, within the header's 20 bytes.
 std::string statusName(const std::string& role) { return ("carmd-" + role).substr(0, 20); }
-
-// The X-ray source's pose: at the focal spot, axes the detector's column and row
-// directions and the beam.
-Eigen::Matrix4d sourcePose(const CarmView& v) {
-  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-  m.block<3, 1>(0, 0) = v.u;
-  m.block<3, 1>(0, 1) = v.v;
-  m.block<3, 1>(0, 2) = v.beam;
-  m.block<3, 1>(0, 3) = v.source;
-  return m;
-}
 
 // Whether the registration may be given out as good: only what is drawn live.
 bool registrationLive(const FrameRecord& r) {
@@ -141,6 +138,7 @@ class IgtlServer::Loop {
     std::size_t offset = 0;  // sent so far (an entry being sent is never replaced)
   };
   struct Client {
+    Client(int socket, std::size_t max_body, TimeNs now) : fd(socket), reader(max_body), t_progress_ns(now) {}
     int fd = -1;
     IgtlClientStats stats;
     igtl::Reader reader;
@@ -149,6 +147,9 @@ class IgtlServer::Loop {
     bool model_sent = false;
     bool statuses = true, strings = true;
     std::optional<TimeNs> image_asked_ns;  // a GET_IMAGE waiting for the first picture
+    bool asked_fluoro = false;              // ... of carmd-fluoro
+    std::uint64_t soi_moves = 0;
+    bool closed_by_peer = false;
     bool drop = false;
     std::string why;
   };
@@ -184,6 +185,9 @@ class IgtlServer::Loop {
   TimeNs t_statuses_ns_ = 0;
   TimeNs t_published_ns_ = 0;
   std::size_t published_clients_ = 0;
+  TimeNs accept_paused_until_ns_ = 0;
+  std::shared_ptr<const VesselModel> packed_model_;  // the model model_bytes_ holds
+  Bytes model_bytes_;
 };
 
 bool IgtlServer::Loop::listen() {
@@ -220,7 +224,13 @@ void IgtlServer::Loop::accept(TimeNs now) {
     sockaddr_storage peer{};
     socklen_t len = sizeof peer;
     const int fd = ::accept4(listen_fd_, reinterpret_cast<sockaddr*>(&peer), &len, SOCK_NONBLOCK | SOCK_CLOEXEC);
-    if (fd < 0) return;
+    if (fd < 0) {
+      if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
+        spdlog::warn("igtl: cannot accept a client ({}); not accepting for a second", std::strerror(errno));
+        accept_paused_until_ns_ = now + kNsPerS;  // the socket stays readable: poll would spin
+      }
+      return;
+    }
     const std::string name = peerName(peer);
     if (static_cast<int>(clients_.size()) >= options_.max_clients) {
       ++stats_.refused;
@@ -236,35 +246,38 @@ void IgtlServer::Loop::accept(TimeNs now) {
     setsockopt(fd, IPPROTO_TCP, TCP_KEEPINTVL, &interval, sizeof interval);
     setsockopt(fd, IPPROTO_TCP, TCP_KEEPCNT, &count, sizeof count);
     setsockopt(fd, IPPROTO_TCP, TCP_USER_TIMEOUT, &user_timeout_ms, sizeof user_timeout_ms);
-    Client& c = clients_.emplace_back(Client{fd, {}, igtl::Reader(static_cast<std::size_t>(options_.max_body_kib) * 1024),
-                                             {}, now, false, true, true, std::nullopt, false, {}});
+    Client& c = clients_.emplace_back(fd, static_cast<std::size_t>(options_.max_body_kib) * 1024, now);
     c.stats.peer = name;
     c.stats.t_connected_ns = now;
     c.stats.images = c.stats.transforms = c.statuses = c.strings = options_.stream_on_connect;
     ++stats_.accepted;
     spdlog::info("igtl: client {} connected ({} in all)", name, clients_.size());
     // What a new client gets at once: the model, the devices, the newest state and poses.
-    sendStatuses(c);
-    if (state_) enqueue(c, std::string("STRING:") + kState, state_);
-    sendTransforms(c);
+    if (c.statuses) sendStatuses(c);
+    if (c.strings && state_) enqueue(c, std::string("STRING:") + kState, state_);
+    if (c.stats.transforms) sendTransforms(c);
   }
 }
 
 void IgtlServer::Loop::read(Client& c) {
   char buf[65536];
-  for (;;) {
+  for (std::size_t taken = 0; taken < kMaxReadPerWake && !c.drop;) {
     const ssize_t n = ::recv(c.fd, buf, sizeof buf, 0);
-    if (n == 0) return drop(c, "closed by the client");
-    if (n < 0) {
-      if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) break;
-      return drop(c, std::strerror(errno));
+    if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR)) break;
+    if (n < 0) return drop(c, std::strerror(errno));
+    if (n > 0) {
+      c.reader.feed(buf, static_cast<std::size_t>(n));
+      taken += static_cast<std::size_t>(n);
     }
-    c.reader.feed(buf, static_cast<std::size_t>(n));
-  }
-  try {
-    while (auto m = c.reader.next()) handle(c, *m);
-  } catch (const igtl::FramingError& e) {
-    drop(c, e.what());
+    try {  // framed as it comes: the buffer holds at most one message in the making
+      while (auto m = c.reader.next()) handle(c, *m);
+    } catch (const igtl::FramingError& e) {
+      return drop(c, e.what());
+    }
+    if (n == 0) {
+      c.closed_by_peer = true;
+      return drop(c, "closed by the client");
+    }
   }
 }
 
@@ -273,13 +286,15 @@ void IgtlServer::Loop::handle(Client& c, const igtl::Message& m) {
   const std::string& type = m.header.type;
   if (!m.crc_ok) {
     ++c.stats.crc_errors;
-    spdlog::warn("igtl: {}: {} {} with a bad CRC, skipped", c.stats.peer, type, m.header.device);
+    if (worthLogging(c.stats.crc_errors))
+      spdlog::warn("igtl: {}: a message with a bad CRC, skipped ({} so far)", c.stats.peer, c.stats.crc_errors);
     return;
   }
   if (m.malformed) {
     ++c.stats.malformed;
-    spdlog::warn("igtl: {}: {} {}: header version {} body sizes do not add up, skipped", c.stats.peer, type,
-                 m.header.device, m.header.version);
+    if (worthLogging(c.stats.malformed))
+      spdlog::warn("igtl: {}: a header version {} message whose body sizes do not add up, skipped ({} so far)",
+                   c.stats.peer, m.header.version, c.stats.malformed);
     return;
   }
   auto stream = [&](const std::string& kind, bool on) {
@@ -294,8 +309,15 @@ void IgtlServer::Loop::handle(Client& c, const igtl::Message& m) {
     const bool fluoro = m.header.device == kFluoro;
     const Bytes& image = fluoro ? fluoro_ : overlay_;
     const std::string name = fluoro ? kFluoro : kOverlay;
-    if (image) enqueue(c, "IMAGE:" + name, image);
-    else c.image_asked_ns = monotonicNowNs();  // answered by the next picture, or NOT_READY
+    if (fluoro && !options_.send_fluoro)
+      enqueue(c, "STATUS:" + name, shared(igtl::packStatus(name, wallClockFromMonotonicNs(monotonicNowNs()),
+                                                          igtl::StatusCode::Disabled, "DISABLED",
+                                                          "raw frames are not sent (igtl.send_fluoro = false)")));
+    else if (image) enqueue(c, "IMAGE:" + name, image);
+    else {  // answered by the next picture, or NOT_READY
+      c.image_asked_ns = monotonicNowNs();
+      c.asked_fluoro = fluoro;
+    }
   } else if (type == "GET_STATUS") {
     sendStatuses(c);
   } else if (type == "GET_TRANSFORM") {
@@ -305,7 +327,7 @@ void IgtlServer::Loop::handle(Client& c, const igtl::Message& m) {
   } else if (type == "GET_POLYDATA") {
     c.model_sent = false;  // sent again by the next tick
   } else if (type.rfind("STT_", 0) == 0 || type.rfind("STP_", 0) == 0) {
-    if (!stream(type.substr(4), type[1] == 'T')) ++c.stats.unknown;
+    if (!stream(type.substr(4), type.rfind("STT_", 0) == 0)) ++c.stats.unknown;
   } else if ((type == "TRANSFORM" || type == "POINT") && m.header.device == kSoi) {
     std::optional<Eigen::Vector3d> soi;
     if (type == "TRANSFORM") {
@@ -313,14 +335,18 @@ void IgtlServer::Loop::handle(Client& c, const igtl::Message& m) {
     } else {
       soi = igtl::unpackPoint(m);
     }
-    if (!soi) {
+    if (!soi || !soi->allFinite() || soi->cwiseAbs().maxCoeff() > kMaxPatientMm) {
       ++c.stats.malformed;
-      spdlog::warn("igtl: {}: {} {} could not be read, skipped", c.stats.peer, type, m.header.device);
+      if (worthLogging(c.stats.malformed))
+        spdlog::warn("igtl: {}: {} carmd-soi unreadable or beyond {} mm, skipped ({} so far)", c.stats.peer, type,
+                     kMaxPatientMm, c.stats.malformed);
       return;
     }
     live_.control.spotOfInterest(*soi);
-    spdlog::info("igtl: {}: spot of interest moved to ({:.1f}, {:.1f}, {:.1f}) mm LPS", c.stats.peer, soi->x(),
-                 soi->y(), soi->z());
+    ++c.soi_moves;
+    if (worthLogging(c.soi_moves))
+      spdlog::info("igtl: {}: spot of interest moved to ({:.1f}, {:.1f}, {:.1f}) mm LPS ({} moves so far)",
+                   c.stats.peer, soi->x(), soi->y(), soi->z(), c.soi_moves);
   } else if (type == "STATUS" || type == "TRANSFORM" || type == "POINT" || type == "STRING" ||
              type == "CAPABILITY") {
     // Known, and nothing for carmd to do (Slicer's connect STATUS, other nodes).
@@ -377,7 +403,7 @@ void IgtlServer::Loop::frame(const IgtlTake& take) {
     state_ = shared(igtl::packString(kState, t, stateJson(r).dump()));
     transforms_.clear();
     if (registrationLive(r)) transforms_[kRegistration] = shared(igtl::packTransform(kRegistration, t, r.registration.shown.pose));
-    if (r.view) transforms_[kSource] = shared(igtl::packTransform(kSource, t, sourcePose(*r.view)));
+    if (r.view) transforms_[kSource] = shared(igtl::packTransform(kSource, t, igtl::sourcePose(*r.view)));
     if (r.mirror && r.mirror->valid) transforms_[kMirror] = shared(igtl::packTransform(kMirror, t, r.mirror->pose.localToWorld()));
     // The registration's STATUS follows every frame: a pose that may not be shown is said so at once.
     const bool live = registrationLive(r);
@@ -386,6 +412,8 @@ void IgtlServer::Loop::frame(const IgtlTake& take) {
         std::string(toString(r.state)) + ", registration " + toString(r.registration.shown.status) +
             (r.reason.empty() ? "" : ": " + r.reason)));
     for (Client& c : clients_) {
+      if (!live)  // not sent after all: a pose that is no longer live never goes out
+        std::erase_if(c.queue, [](const Out& o) { return o.offset == 0 && o.key == std::string("TRANSFORM:") + kRegistration; });
       if (c.strings) enqueue(c, std::string("STRING:") + kState, state_);
       if (c.stats.transforms) sendTransforms(c);
       if (c.statuses) enqueue(c, std::string("STATUS:") + kRegistration, statuses_[kRegistration]);
@@ -401,10 +429,12 @@ void IgtlServer::Loop::frame(const IgtlTake& take) {
     overlay_ = shared(igtl::packImage(kOverlay, t, p.bgr, placement));
     if (!p.raw.pixels.empty()) fluoro_ = shared(igtl::packImage(kFluoro, t, p.raw, placement));
     for (Client& c : clients_) {  // the feed offers pictures at most image_fps
-      if (!c.stats.images && !c.image_asked_ns) continue;
+      const bool asked = c.image_asked_ns.has_value();
+      if (!c.stats.images && !asked) continue;
       c.image_asked_ns.reset();
-      enqueue(c, std::string("IMAGE:") + kOverlay, overlay_);
-      if (!p.raw.pixels.empty()) enqueue(c, std::string("IMAGE:") + kFluoro, fluoro_);
+      if (c.stats.images || !c.asked_fluoro) enqueue(c, std::string("IMAGE:") + kOverlay, overlay_);
+      if (fluoro_ && !p.raw.pixels.empty() && (c.stats.images || c.asked_fluoro))
+        enqueue(c, std::string("IMAGE:") + kFluoro, fluoro_);
     }
   }
 }
@@ -421,17 +451,20 @@ void IgtlServer::Loop::tick(TimeNs now) {
       if (c.statuses) sendStatuses(c);
   }
   const auto model = live_.igtl.model();
-  Bytes model_bytes;
+  if (model && model != packed_model_) {  // packed once per model, whoever asks how often
+    packed_model_ = model;
+    model_bytes_ = shared(igtl::packPolyData(kModel, wallClockFromMonotonicNs(now), *model));
+  }
   for (Client& c : clients_) {
     if (!c.model_sent && model) {
-      if (!model_bytes) model_bytes = shared(igtl::packPolyData(kModel, wallClockFromMonotonicNs(now), *model));
-      enqueue(c, std::string("POLYDATA:") + kModel, model_bytes);
+      enqueue(c, std::string("POLYDATA:") + kModel, model_bytes_);
       c.model_sent = true;
     }
     if (c.image_asked_ns && now - *c.image_asked_ns > kImageWaitNs) {  // no picture came: say why
       c.image_asked_ns.reset();
-      enqueue(c, std::string("STATUS:") + kOverlay,
-              shared(igtl::packStatus(kOverlay, wallClockFromMonotonicNs(now), igtl::StatusCode::NotReady,
+      const char* name = c.asked_fluoro ? kFluoro : kOverlay;
+      enqueue(c, std::string("STATUS:") + name,
+              shared(igtl::packStatus(name, wallClockFromMonotonicNs(now), igtl::StatusCode::NotReady,
                                       "NOT_READY", "no frame to send (no run, or no signal)")));
     }
     if (!c.queue.empty() && now - c.t_progress_ns > static_cast<TimeNs>(options_.client_timeout_s * kNsPerS))
@@ -472,12 +505,16 @@ void IgtlServer::Loop::run() {
       }
     }
     std::vector<pollfd> fds = {{stop_fd_, POLLIN, 0}, {live_.igtl.eventFd(), POLLIN, 0}};
-    if (listen_fd_ >= 0) fds.push_back({listen_fd_, POLLIN, 0});
+    const bool accepting = listen_fd_ >= 0 && now >= accept_paused_until_ns_;
+    fds.push_back({accepting ? listen_fd_ : -1, POLLIN, 0});  // fd -1: ignored by poll
     const std::size_t first_client = fds.size();
     for (const Client& c : clients_)
       fds.push_back({c.fd, static_cast<short>(POLLIN | (c.queue.empty() ? 0 : POLLOUT)), 0});
     if (::poll(fds.data(), fds.size(), kTickMs) < 0 && errno != EINTR) {
-      spdlog::error("igtl: poll: {}", std::strerror(errno));
+      spdlog::error("igtl: poll: {}; OpenIGTLink stops", std::strerror(errno));
+      ::close(listen_fd_);
+      listen_fd_ = -1;
+      publish();
       break;
     }
     if (fds[0].revents) break;  // stop()
@@ -488,7 +525,7 @@ void IgtlServer::Loop::run() {
       const short ev = fds[i++].revents;
       if (ev & (POLLIN | POLLHUP | POLLERR)) read(c);
     }
-    if (listen_fd_ >= 0 && fds[2].revents) accept(t);
+    if (accepting && fds[2].revents) accept(t);
     tick(t);
     for (Client& c : clients_)
       if (!c.drop && !c.queue.empty()) write(c, t);
@@ -499,9 +536,17 @@ void IgtlServer::Loop::run() {
       }
       spdlog::info("igtl: client {} dropped: {} ({} messages sent, {} replaced by newer)", it->stats.peer, it->why,
                    it->stats.messages_sent, it->stats.dropped);
-      ++stats_.dropped_clients;
+      ++(it->closed_by_peer ? stats_.closed_clients : stats_.dropped_clients);
       ::close(it->fd);
       it = clients_.erase(it);
+    }
+    if (clients_.empty() && record_) {  // nobody to feed: the loop stops offering, so what is here grows old
+      record_.reset();
+      state_.reset();
+      overlay_.reset();
+      fluoro_.reset();
+      transforms_.clear();
+      statuses_.erase(kRegistration);
     }
     if (t - t_published_ns_ >= kTickMs * kNsPerMs || clients_.size() != published_clients_) {
       t_published_ns_ = t;

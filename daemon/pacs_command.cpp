@@ -240,10 +240,24 @@ PacsAutoSend::~PacsAutoSend() = default;
 
 void PacsAutoSend::recordingFinished(const fs::path& dir) {
   if (!queue_) return;
-  const drivers::PacsPeer peer = drivers::parsePacsPeer(options_.pacs, "pacs.pacs");
-  queue_->enqueue(dir, options_.send_raw, peer, options_.calling_aet);
+  // The run succeeded and its recording is on disk whatever happens here: a
+  // recording that cannot be queued is said so, never turned into a failed run.
+  try {
+    const drivers::PacsPeer peer = drivers::parsePacsPeer(options_.pacs, "pacs.pacs");
+    queue_->enqueue(dir, options_.send_raw, peer, options_.calling_aet);
+  } catch (const std::exception& e) {
+    spdlog::error("pacs: {} could not be queued for {}: {} (send it with `carmd pacs send`)", dir.string(),
+                  options_.pacs, e.what());
+    return;
+  }
   worker_.reset();  // one attempt here, now, rather than on the worker
-  const std::size_t left = queue_->processDue();
+  std::size_t left = 0;
+  try {
+    left = queue_->processDue();
+  } catch (const std::exception& e) {
+    spdlog::error("pacs: the send queue {}: {}", queue_->dir().string(), e.what());
+    return;
+  }
   if (left > 0)
     spdlog::warn("pacs: {} job(s) still pending in {}: sent by the next run or `carmd pacs queue --flush`", left,
                  queue_->dir().string());

@@ -30,6 +30,7 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite)
   if (overwrite) {
     std::filesystem::remove_all(dir_ / "frames", ec);
     std::filesystem::remove(dir_ / "summary.json", ec);
+    std::filesystem::remove_all(dir_ / "pacs", ec);  // the old run's DICOM export (drivers/pacs_export.cpp)
   }
   std::filesystem::create_directories(dir_ / "frames", ec);
   if (ec) throw RecorderRefused(dir_.string() + ": cannot create: " + ec.message());

@@ -3,6 +3,8 @@
 // frames through the one loop in pipeline.cpp.
 #include <spdlog/spdlog.h>
 
+#include <filesystem>
+
 #include <Eigen/Geometry>
 #include <numbers>
 
@@ -215,7 +217,7 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   build.angulation(replayed("angulation", replay.dicom_paths[0],
                             std::make_unique<drivers::XaReplayAngulationSource>(run, build.pacer(), frames, offset_a)));
   nlohmann::json about = {{"source", "replay"},
-                          {"file", replay.dicom_paths[0]},
+                          {"file", std::filesystem::absolute(replay.dicom_paths[0]).string()},
                           {"run_frames", run->frames.size()},
                           {"start_pose", replay.pose_source},
                           {"table_mm", table_mm[0]},
@@ -229,7 +231,8 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
                           std::make_unique<drivers::XaReplayFrameSource>(b, build.pacer(), frames, offset_b)),
                  replayed("angulation_b", replay.dicom_paths[1],
                           std::make_unique<drivers::XaReplayAngulationSource>(b, build.pacer(), frames, offset_b)));
-    about["files"] = replay.dicom_paths;
+    about["files"] = {std::filesystem::absolute(replay.dicom_paths[0]).string(),
+                      std::filesystem::absolute(replay.dicom_paths[1]).string()};
     about["image_planes"] = {run->image_plane, b->image_plane};
     about["pairing"] = pairing.how;
     about["b_after_a_ms"] = static_cast<double>(pairing.b_after_a_ns) / kNsPerMs;

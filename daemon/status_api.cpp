@@ -54,7 +54,8 @@ json igtlJson(const IgtlStats& g, TimeNs now_ns) {
                        {"streaming", {{"images", c.images}, {"transforms", c.transforms}}}});
   return {{"listening", g.listening},        {"port", g.port},
           {"accepted", g.accepted},          {"refused", g.refused},
-          {"dropped_clients", g.dropped_clients}, {"frames_offered", g.frames_offered},
+          {"dropped_clients", g.dropped_clients}, {"closed_clients", g.closed_clients},
+          {"frames_offered", g.frames_offered},
           {"frames_superseded", g.frames_superseded}, {"clients", clients}};
 }
 
@@ -212,12 +213,14 @@ std::string metricsText(const StatusInputs& in) {
   out += fmt::format("carmd_igtl_clients {}\n", in.igtl.clients.size());
   family(out, "carmd_igtl_clients_dropped_total", "counter", "OpenIGTLink clients dropped (dead, stuck, oversize).");
   out += fmt::format("carmd_igtl_clients_dropped_total {}\n", in.igtl.dropped_clients);
-  family(out, "carmd_igtl_messages_total", "counter",
-         "OpenIGTLink messages per client: sent, or replaced in its queue by a newer one.");
-  for (const IgtlClientStats& c : in.igtl.clients) {
-    out += fmt::format("carmd_igtl_messages_total{{peer=\"{}\",outcome=\"sent\"}} {}\n", label(c.peer), c.messages_sent);
-    out += fmt::format("carmd_igtl_messages_total{{peer=\"{}\",outcome=\"replaced\"}} {}\n", label(c.peer), c.dropped);
-  }
+  // Summed over the clients connected now (a label per connection would make a
+  // series per connection); each client's own counts are in /api/status.
+  std::uint64_t sent = 0, replaced = 0;
+  for (const IgtlClientStats& c : in.igtl.clients) sent += c.messages_sent, replaced += c.dropped;
+  family(out, "carmd_igtl_messages", "gauge",
+         "OpenIGTLink messages of the clients connected now: sent, or replaced in a queue by a newer one.");
+  out += fmt::format("carmd_igtl_messages{{outcome=\"sent\"}} {}\n", sent);
+  out += fmt::format("carmd_igtl_messages{{outcome=\"replaced\"}} {}\n", replaced);
   return out;
 }
 

@@ -60,6 +60,11 @@ std::string ds(double ms) {
   return buf;
 }
 
+// Pixels per instance at most: well inside the 32-bit length of an uncompressed
+// PixelData element, and what one conversion holds in memory. A longer run is sent
+// as several instances of one series (consecutive frames, each its own frame times).
+constexpr std::uint64_t kMaxInstanceBytes = std::uint64_t{1} << 30;
+
 struct Plane {
   std::string name;  // "" (one plane), "A", "B"
   std::vector<fs::path> pngs;
@@ -135,9 +140,12 @@ void writeInstance(const Plane& plane, const fs::path& out, const Source* source
   const int rows = first.rows, cols = first.cols;
   if (rows > 65535 || cols > 65535) refuse(plane.pngs.front().string() + ": too large for DICOM rows/columns");
   const std::size_t frame_bytes = static_cast<std::size_t>(rows) * cols * 3;
+  const std::uint64_t total_bytes = static_cast<std::uint64_t>(frame_bytes) * plane.pngs.size();
+  if (total_bytes > kMaxInstanceBytes)  // exportRecording splits runs below this
+    throw RuntimeFailure(out.string() + ": " + std::to_string(total_bytes) + " bytes of pixels for one instance", "pacs");
   auto pixel_data = std::make_unique<DcmPixelData>(DcmTag(DCM_PixelData, EVR_OB));
   Uint8* pixels = nullptr;
-  if (pixel_data->createUint8Array(static_cast<Uint32>(frame_bytes * plane.pngs.size()), pixels).bad() || !pixels)
+  if (pixel_data->createUint8Array(static_cast<Uint32>(total_bytes), pixels).bad() || !pixels)
     throw RuntimeFailure(out.string() + ": no memory for " + std::to_string(plane.pngs.size()) + " frames", "pacs");
   for (std::size_t k = 0; k < plane.pngs.size(); ++k) {
     const fs::path& png = plane.pngs[k];
@@ -257,14 +265,24 @@ RecordingExport exportRecording(const fs::path& dir) {
   json names = json::array();
   int number = 0;
   for (const auto& [name, plane] : planes) {
-    ++number;
     const Source* source = nullptr;
     if (!sources.empty()) source = &sources[(name == "B" && sources.size() > 1) ? 1 : 0];
-    const std::string file = name.empty() || name == "A" ? "overlay.dcm" : "overlay-" + name + ".dcm";
-    writeInstance(plane, pacs_dir / file, source, study_uid, series_uid, number);
-    result.overlay.push_back(pacs_dir / file);
-    result.frames += plane.pngs.size();
-    names.push_back(file);
+    const std::string stem = name.empty() || name == "A" ? "overlay" : "overlay-" + name;
+    // Frames per instance, from the first frame's size.
+    const cv::Mat first = cv::imread(plane.pngs.front().string(), cv::IMREAD_COLOR);
+    if (first.empty()) refuse(plane.pngs.front().string() + ": missing or not a readable PNG");
+    const std::uint64_t frame_bytes = static_cast<std::uint64_t>(first.rows) * first.cols * 3;
+    const std::size_t per = static_cast<std::size_t>(std::max<std::uint64_t>(1, kMaxInstanceBytes / frame_bytes));
+    for (std::size_t at = 0, part = 0; at < plane.pngs.size(); at += per, ++part) {
+      const std::size_t end = std::min(plane.pngs.size(), at + per);
+      Plane chunk{plane.name, {plane.pngs.begin() + at, plane.pngs.begin() + end},
+                  {plane.t_capture_ns.begin() + at, plane.t_capture_ns.begin() + end}};
+      const std::string file = stem + (part == 0 ? "" : "-" + std::to_string(part + 1)) + ".dcm";
+      writeInstance(chunk, pacs_dir / file, source, study_uid, series_uid, ++number);
+      result.overlay.push_back(pacs_dir / file);
+      result.frames += chunk.pngs.size();
+      names.push_back(file);
+    }
   }
   const fs::path tmp = manifest_path.string() + ".part";
   std::ofstream(tmp) << json{{"overlay", names}, {"frames", result.frames}}.dump(2) << "\n";

@@ -269,6 +269,10 @@ FetchResult pacsFetch(const PacsPeer& peer, const PacsSession& session, const Fe
                       const fs::path& out_dir) {
   if (query.study_uid.empty() == query.patient_id.empty())
     throw InputError("fetch: give a study (--study UID) or a patient (--patient ID)", "pacs");
+  if (query.patient_id.find_first_of("*?\\") != std::string::npos)
+    throw InputError("fetch: --patient " + query.patient_id +
+                     ": a patient ID is matched exactly (no * ? or \\: they would fetch other patients' studies)",
+                     "pacs");
   if (!query.study_uid.empty() && !validUid(query.study_uid))
     throw InputError("fetch: --study \"" + query.study_uid + "\" is not a valid UID", "pacs");
   std::error_code ec;
@@ -516,8 +520,9 @@ ListenerCounters pacsListen(const ListenerOptions& options, const std::atomic<bo
   StoreScp scp(options, stop);
   OFCondition c = scp.openListenPort();
   if (c.bad()) throw PacsError("listen: cannot open port " + std::to_string(options.port) + ": " + c.text());
-  spdlog::info("pacs listen: listening on port {} as {} (storing into {})", options.port, options.aet,
-               options.out_dir.string());
+  spdlog::info("pacs listen: listening on port {} as {} (storing into {}; {})", options.port, options.aet,
+               options.out_dir.string(),
+               options.allow_remote ? "associations from any host" : "associations from loopback only");
   c = scp.acceptAssociations();
   if (c.bad() && c != NET_EC_StopAfterConnectionTimeout && c != NET_EC_StopAfterAssociation)
     throw PacsError("listen: " + std::string(c.text()));

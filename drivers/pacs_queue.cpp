@@ -158,6 +158,14 @@ PacsJob PacsQueue::enqueue(const fs::path& recording, bool raw, const PacsPeer& 
 
 bool PacsQueue::attempt(PacsJob& job) {
   ++job.attempts;
+  for (const fs::path& f : job.files)
+    if (!fs::exists(f)) {
+      job.state = "failed";
+      job.last_error = f.string() + ": gone (the recording was replaced or removed); not retried";
+      save(job);
+      spdlog::error("pacs queue: job {}: {}", job.id, job.last_error);
+      return true;  // no longer pending
+    }
   try {
     const PacsPeer peer = parsePacsPeer(job.pacs, "job " + job.id);
     PacsSession session;
@@ -232,12 +240,19 @@ void PacsQueueWorker::run() {
   while (!stop_) {
     woken_ = false;
     lock.unlock();
-    queue_.processDue();
-    const auto due = queue_.nextDue();
+    std::optional<std::chrono::system_clock::time_point> due;
+    try {
+      queue_.processDue();
+      due = queue_.nextDue();
+    } catch (const std::exception& e) {  // the queue's disk: said, and tried again later
+      spdlog::error("pacs queue {}: {}", queue_.dir().string(), e.what());
+    }
     lock.lock();
-    // Sleep until the next job is due (another process may queue one: look every minute).
-    const auto until = std::min(due.value_or(std::chrono::system_clock::now() + std::chrono::minutes(1)),
-                                std::chrono::system_clock::now() + std::chrono::minutes(1));
+    // Sleep until the next job is due (another process may queue one: look every
+    // minute), at least a second (a job locked by another process is due at once).
+    const auto now = std::chrono::system_clock::now();
+    const auto until = std::max(std::min(due.value_or(now + std::chrono::minutes(1)), now + std::chrono::minutes(1)),
+                                now + std::chrono::seconds(1));
     cv_.wait_until(lock, until, [this] { return stop_ || woken_; });
   }
 }

@@ -26,7 +26,7 @@ struct PacsJob {
   std::vector<std::filesystem::path> files;
   std::string pacs;         // AET@HOST:PORT
   std::string calling_aet;
-  std::string state = "pending";  // "pending" or "sent"
+  std::string state = "pending";  // "pending", "sent", or "failed" (its files are gone: never retried)
   int attempts = 0;
   std::int64_t created_ms = 0, next_attempt_ms = 0, sent_ms = 0;  // Unix time
   std::string last_error;

@@ -72,6 +72,13 @@ TEST(IgtlGolden, PolyDataCarriesTheCenterlinesInRas) {
   m.points = {{1, 2, 3}, {4, 5, 6}, {7, 8, 9}};
   m.segments = {{0, 1}, {1, 2}};
   const std::string bytes = igtl::packPolyData("carmd-model", 0, m);
+  // Counts of points, vertices, lines (and their bytes), polygons, strips and
+  // attributes; the points in RAS; each line as its point count and indices.
+  EXPECT_EQ(hex(bytes),
+            "0001504f4c5944415441000000006361726d642d6d6f64656c0000000000000000000000000000000000000000000000006"
+            "4ec6008168608f2a400000003000000000000000000000002000000180000000000000000000000000000000000000000bf80"
+            "0000c000000040400000c0800000c0a0000040c00000c0e00000c100000041100000000000020000000000000001000000020"
+            "000000100000002");
   const igtl::Header h = igtl::parseHeader(bytes.substr(0, igtl::kHeaderSize));
   EXPECT_EQ(h.type, "POLYDATA");
   EXPECT_EQ(h.device, "carmd-model");
@@ -116,6 +123,11 @@ TEST(IgtlPlacement, PixelsLandOnTheDetectorAndProjectBack) {
     const CarmView view = makeCarmView(a, d);
     const Eigen::Matrix4d m = igtl::imageMatrix(igtl::detectorPlacement(view), d.width, d.height);
     EXPECT_NEAR((m.block<3, 3>(0, 0).determinant()), 1.0, 1e-9);
+    // The source's pose: a proper rotation at the focal spot, its z the beam.
+    const Eigen::Matrix4d src = igtl::sourcePose(view);
+    EXPECT_NEAR((src.block<3, 3>(0, 0).determinant()), 1.0, 1e-9);
+    EXPECT_LT((src.block<3, 1>(0, 3) - view.source).norm(), 1e-9);
+    EXPECT_LT((src.block<3, 1>(0, 2) - view.beam).norm(), 1e-9);
     for (int n = 0; n < 5; ++n) {
       const double i = uni(rng) * (d.width - 1), j = uni(rng) * (d.height - 1);
       const Eigen::Vector3d ras = m.block<3, 1>(0, 3) + m.block<3, 1>(0, 0) * d.spacing_col_mm * (i - (d.width - 1) / 2.0) +
@@ -184,6 +196,7 @@ TEST(IgtlReader, FramesEveryMessageByItsBodySizeWhateverItsVersion) {
       EXPECT_LT((m->block<3, 1>(0, 3) - Eigen::Vector3d(5, -6, 7)).norm(), 1e-6) << k;
     }
     EXPECT_FALSE(igtl::unpackTransform(got[2]));
+    EXPECT_FALSE(igtl::unpackTransform(got[0]));  // not a TRANSFORM
     EXPECT_EQ(reader.buffered(), 0u);  // nothing left over: every byte framed
   }
 }
@@ -205,6 +218,27 @@ TEST(IgtlReader, RefusesAnOversizeBodyAndFlagsInconsistentVersion2Sizes) {
   ASSERT_TRUE(m);
   EXPECT_TRUE(m->crc_ok);
   EXPECT_TRUE(m->malformed);
+}
+
+// The 1.11 library reads a TRANSFORM's 48 bytes whatever the body holds: a short
+// body (with a good CRC) must be refused before it gets there.
+TEST(IgtlReader, ATransformOrPointOfTheWrongSizeIsRefused) {
+  for (std::size_t size : {0u, 20u, 47u, 49u}) {
+    const std::string body(size, '\x11');
+    igtl::Header h{1, "TRANSFORM", "carmd-soi", 0, body.size(), igtl::crc64(body)};
+    igtl::Reader reader(1 << 20);
+    const std::string bytes = igtl::headerBytes(h) + body;
+    reader.feed(bytes.data(), bytes.size());
+    const auto m = reader.next();
+    ASSERT_TRUE(m);
+    EXPECT_TRUE(m->crc_ok);
+    EXPECT_FALSE(igtl::unpackTransform(*m)) << size;
+    h.type = "POINT";
+    igtl::Reader points(1 << 20);
+    const std::string pbytes = igtl::headerBytes(h) + body;
+    points.feed(pbytes.data(), pbytes.size());
+    EXPECT_FALSE(igtl::unpackPoint(*points.next())) << size;
+  }
 }
 
 TEST(IgtlPoint, TheSpotOfInterestComesBackInLps) {
