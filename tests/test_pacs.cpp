@@ -158,6 +158,9 @@ class Orthanc {
     if (!why.empty()) GTEST_SKIP() << "no Orthanc: " << why; \
   } while (0)
 
+// Orthanc again, once it ran in this test: a restart that fails is a failure, not a skip.
+#define RESTART_ORTHANC(o) ASSERT_EQ((o).start(), "") << "Orthanc did not come back"
+
 // A guard against a hung test only: every wait ends on a state long before.
 constexpr std::chrono::seconds kWait{120};
 
@@ -313,7 +316,7 @@ TEST(Pacs, TheNextRunSendsWhatAnEarlierOneLeftPending) {
   ASSERT_EQ(jobs().size(), 1u);
   EXPECT_EQ(jobs()[0]["state"], "pending");
   EXPECT_EQ(jobs()[0]["attempts"], 1);
-  START_ORTHANC(orthanc);
+  RESTART_ORTHANC(orthanc);
   const fs::path second = record("pacs-leftover-2", 3, pacs);
   const auto all = jobs();
   ASSERT_EQ(all.size(), 2u);
@@ -447,7 +450,7 @@ TEST(Pacs, AQueuedSendIsRetriedUntilThePacsIsBackAndNothingIsLost) {
   // A new process (a restart) picks the job up; the PACS comes back while it retries.
   DaemonProcess second(flush, work / "flush2.log");
   ASSERT_TRUE(second.waitForLog("attempt \\d+ failed", kWait)) << second.log();
-  START_ORTHANC(orthanc);
+  RESTART_ORTHANC(orthanc);
   ASSERT_TRUE(second.waitForLog("sent to ORTHANC@\\S+ on attempt (\\d+)", kWait)) << second.log();
   EXPECT_EQ(second.wait(), 0) << second.log();
   expectRecordingInOrthanc(orthanc, dir);
