@@ -1,6 +1,10 @@
 #include "drivers/pacs_net.hpp"
 
 #include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 #include <dcmtk/config/osconfig.h>  // first of DCMTK's headers
 #include <dcmtk/dcmdata/dcdeftag.h>
 #include <dcmtk/dcmdata/dcfilefo.h>
@@ -13,6 +17,9 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
 #include <charconv>
 #include <memory>
 #include <mutex>
@@ -415,6 +422,59 @@ std::string malformation(const T_DIMSE_C_StoreRQ& req, DcmDataset& ds) {
   return {};
 }
 
+// DcmSCP (DCMTK 3.6.7) binds every interface and takes no bind address. For a
+// loopback-only listener it listens on a spare port first; then a socket bound to
+// 127.0.0.1 on the asked port takes that descriptor's place (dup2), before DCMTK
+// accepts anything, so the only socket listening is the loopback one.
+int sparePort() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  socklen_t len = sizeof a;
+  const bool ok = fd >= 0 && ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0 &&
+                  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) == 0;
+  if (fd >= 0) ::close(fd);
+  if (!ok) throw PacsError(std::string("listen: no spare port: ") + std::strerror(errno));
+  return ntohs(a.sin_port);
+}
+
+void moveListenerToLoopback(int spare_port, int port) {
+  int theirs = -1;  // DCMTK's listening socket: the one on the spare port
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator("/proc/self/fd", ec)) {
+    int fd = -1;
+    const std::string name = e.path().filename().string();
+    if (std::from_chars(name.data(), name.data() + name.size(), fd).ec != std::errc()) continue;
+    int listening = 0;
+    socklen_t n = sizeof listening;
+    sockaddr_storage a{};
+    socklen_t len = sizeof a;
+    if (::getsockopt(fd, SOL_SOCKET, SO_ACCEPTCONN, &listening, &n) != 0 || !listening ||
+        ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) != 0)
+      continue;
+    const int p = a.ss_family == AF_INET6 ? ntohs(reinterpret_cast<sockaddr_in6*>(&a)->sin6_port)
+                                          : ntohs(reinterpret_cast<sockaddr_in*>(&a)->sin_port);
+    if (p == spare_port) theirs = fd;
+  }
+  if (theirs < 0) throw PacsError("listen: DCMTK's listening socket not found (port " + std::to_string(spare_port) + ")");
+  const int ours = ::socket(AF_INET, SOCK_STREAM, 0);
+  const int yes = 1;
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<std::uint16_t>(port));
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (ours < 0 || ::setsockopt(ours, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes) != 0 ||
+      ::bind(ours, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(ours, 64) != 0 ||
+      ::dup2(ours, theirs) < 0) {
+    const std::string why = std::strerror(errno);
+    if (ours >= 0) ::close(ours);
+    throw PacsError("listen: cannot listen on 127.0.0.1:" + std::to_string(port) + ": " + why);
+  }
+  ::close(ours);
+  ::fcntl(theirs, F_SETFD, FD_CLOEXEC);
+}
+
 class StoreScp : public DcmSCP {
  public:
   StoreScp(const ListenerOptions& o, const std::atomic<bool>& stop) : options_(o), stop_(stop) {
@@ -518,11 +578,14 @@ ListenerCounters pacsListen(const ListenerOptions& options, const std::atomic<bo
   fs::create_directories(options.out_dir, ec);
   if (ec) throw InputError(options.out_dir.string() + ": cannot create: " + ec.message(), "pacs");
   StoreScp scp(options, stop);
+  const int spare = options.allow_remote ? 0 : sparePort();
+  if (spare) scp.getConfig().setPort(static_cast<Uint16>(spare));
   OFCondition c = scp.openListenPort();
-  if (c.bad()) throw PacsError("listen: cannot open port " + std::to_string(options.port) + ": " + c.text());
+  if (c.bad()) throw PacsError("listen: cannot open port " + std::to_string(spare ? spare : options.port) + ": " + c.text());
+  if (spare) moveListenerToLoopback(spare, options.port);
   spdlog::info("pacs listen: listening on port {} as {} (storing into {}; {})", options.port, options.aet,
                options.out_dir.string(),
-               options.allow_remote ? "associations from any host" : "associations from loopback only");
+               options.allow_remote ? "on every address" : "on 127.0.0.1 only");
   c = scp.acceptAssociations();
   if (c.bad() && c != NET_EC_StopAfterConnectionTimeout && c != NET_EC_StopAfterAssociation)
     throw PacsError("listen: " + std::string(c.text()));

@@ -16,6 +16,9 @@
 #include <dcmtk/dcmdata/dcpxitem.h>
 #include <dcmtk/dcmdata/dcuid.h>
 #include <gtest/gtest.h>
+
+#include <fstream>
+#include <sstream>
 #include <httplib.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
@@ -476,6 +479,26 @@ TEST(Pacs, ListenerRefusesUnknownAeTitlesAndMalformedObjectsAndKeepsRunning) {
                           "--accept-aet", "GOOD"},
                          work / "listen.log");
   ASSERT_TRUE(listener.waitForLog("listening on port", kWait)) << listener.log();
+  // Loopback by default: every socket listening on the port is bound to 127.0.0.1
+  // (the kernel's table, /proc/net/tcp and tcp6: local address, state 0A = LISTEN).
+  {
+    int listening = 0;
+    for (const char* table : {"/proc/net/tcp", "/proc/net/tcp6"}) {
+      std::ifstream in(table);
+      std::string line;
+      std::getline(in, line);  // header
+      while (std::getline(in, line)) {
+        std::istringstream f(line);
+        std::string slot, local, remote, state;
+        f >> slot >> local >> remote >> state;
+        const auto colon = local.rfind(':');
+        if (state != "0A" || std::stoi(local.substr(colon + 1), nullptr, 16) != port) continue;
+        ++listening;
+        EXPECT_EQ(local.substr(0, colon), "0100007F") << table << ": " << line;  // 127.0.0.1
+      }
+    }
+    EXPECT_EQ(listening, 1);
+  }
   const auto storescu = [&](const std::string& aet, const fs::path& file) {
     const std::string cmd = "storescu -xs -aet " + aet + " -aec CARMD 127.0.0.1 " + std::to_string(port) + " " +
                             file.string() + " >> " + (work / "storescu.log").string() + " 2>&1";
