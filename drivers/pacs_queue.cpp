@@ -98,15 +98,22 @@ PacsQueue::PacsQueue(fs::path dir, PacsRetry retry, int timeout_s)
   if (ec) throw InputError(dir_.string() + ": cannot create the PACS queue directory: " + ec.message(), "pacs");
 }
 
+// Durable: the job's bytes reach the disk before the rename, and the rename
+// before save returns (a power cut leaves the old job or the new, never an empty one).
 void PacsQueue::save(const PacsJob& job) const {
   const fs::path path = dir_ / (job.id + ".json"), tmp = dir_ / ("." + job.id + ".json.part");
-  {
-    std::ofstream out(tmp, std::ios::trunc);
-    out << toJson(job).dump(2) << "\n";
-    out.flush();
-    if (!out) throw RuntimeFailure(tmp.string() + ": cannot write the PACS job", "pacs");
-  }
+  const std::string text = toJson(job).dump(2) + "\n";
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  const bool written = fd >= 0 && ::write(fd, text.data(), text.size()) == static_cast<ssize_t>(text.size()) &&
+                       ::fsync(fd) == 0;
+  if (fd >= 0) ::close(fd);
+  if (!written) throw RuntimeFailure(tmp.string() + ": cannot write the PACS job", "pacs");
   fs::rename(tmp, path);
+  const int dfd = ::open(dir_.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd >= 0) {
+    ::fsync(dfd);
+    ::close(dfd);
+  }
 }
 
 std::vector<PacsJob> PacsQueue::jobs() const {
