@@ -30,6 +30,7 @@ find_package(CLI11 REQUIRED)
 find_package(tomlplusplus REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(ZLIB REQUIRED)
+find_package(OpenSSL 3 REQUIRED)  # libcrypto: HMAC-SHA256 of authenticated angulation frames
 find_package(EXPAT REQUIRED)
 find_package(DCMTK REQUIRED)
 find_package(OpenIGTLink REQUIRED NO_MODULE)  # Debian's libopenigtlink-dev 1.11 (old-style config)

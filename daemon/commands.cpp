@@ -133,7 +133,7 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
 
 int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,
                          double rate_hz, double seconds, const std::optional<std::string>& config_path,
-                         const std::atomic<bool>& stop) {
+                         const std::optional<std::string>& key_file, const std::atomic<bool>& stop) {
   if (udp.has_value() == serial.has_value()) throw UsageError("sim angulation: give exactly one of --udp or --serial");
   const Config config = loadConfig(config_path);
   const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
@@ -152,6 +152,13 @@ int commandSimAngulation(const std::optional<std::string>& udp, const std::optio
     sender = std::make_unique<drivers::UdpAngulationSender>(udp->substr(0, colon), static_cast<std::uint16_t>(port));
   } else {
     sender = drivers::FdAngulationSender::openSerial(*serial, baud);
+  }
+  if (key_file) {
+    try {
+      sender->authenticate(drivers::loadAngulationKey(*key_file, "--key-file"));
+    } catch (const std::runtime_error& e) {
+      throw UsageError(std::string("sim angulation: ") + e.what());
+    }
   }
   drivers::TrajectoryStreamOptions stream;
   stream.rate_hz = rate_hz;

@@ -61,7 +61,7 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
 // `carmd sim angulation`: the C-arm interface's twin on a real wire (bench, VM rig).
 int commandSimAngulation(const std::optional<std::string>& udp, const std::optional<std::string>& serial, int baud,
                          double rate_hz, double seconds, const std::optional<std::string>& config_path,
-                         const std::atomic<bool>& stop);
+                         const std::optional<std::string>& key_file, const std::atomic<bool>& stop);
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop);
 int commandConfig(const std::optional<std::string>& check_path);
 int commandDevices(bool json);

@@ -218,7 +218,7 @@ int main(int argc, char** argv) {
   export_cmd->add_option("--seed", exp.seed, "Phantom seed (sim.seed)");
 
   // carmd sim angulation
-  std::optional<std::string> feed_udp, feed_serial, feed_config;
+  std::optional<std::string> feed_udp, feed_serial, feed_config, feed_key;
   int feed_baud = 115200;
   double feed_rate = 50.0, feed_seconds = 0.0;
   auto* feed_cmd = sim_cmd->add_subcommand(
@@ -228,6 +228,8 @@ int main(int argc, char** argv) {
   feed_cmd->add_option("--baud", feed_baud, "Serial baud rate");
   feed_cmd->add_option("--rate", feed_rate, "Samples per second")->check(CLI::Range(1.0, 1000.0));
   feed_cmd->add_option("--seconds", feed_seconds, "Stop after this long (0: until interrupted)");
+  feed_cmd->add_option("--key-file", feed_key,
+                       "Authenticate every frame (HMAC-SHA256) with the hex key in this 0600 file, as input.udp.key_file");
   feed_cmd->add_option("--config", feed_config, "TOML file over the embedded default (carm, carm.move)")
       ->check(CLI::ExistingFile);
 
@@ -291,7 +293,7 @@ int main(int argc, char** argv) {
     }
     if (*feed_cmd) {
       installSignalHandlers();
-      return commandSimAngulation(feed_udp, feed_serial, feed_baud, feed_rate, feed_seconds, feed_config, g_stop);
+      return commandSimAngulation(feed_udp, feed_serial, feed_baud, feed_rate, feed_seconds, feed_config, feed_key, g_stop);
     }
   } catch (const InputError& e) {
     std::cerr << "carmd: " << e.domain() << (*e.domain() ? ": " : "") << e.what() << "\n";

@@ -132,7 +132,14 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
     if (config.input.angulation == AngulationInput::Udp) {
       drivers::UdpAngulationConfig udp = udp_options;
       udp.link.stale_after_ns = config.carm.staleAfterNs();
-      source = std::make_unique<drivers::UdpAngulationSource>(udp);
+      const std::string section = role == "angulation" ? "input.udp" : "biplane.input.udp";
+      try {
+        source = std::make_unique<drivers::UdpAngulationSource>(udp);
+      } catch (const std::invalid_argument& e) {  // the bind policy, the allow list
+        throw ConfigError(section + ": " + e.what());
+      } catch (const std::runtime_error& e) {  // the key file; a socket that cannot bind
+        throw ConfigError(section + ": " + e.what());
+      }
     } else {
       drivers::SerialAngulationConfig serial = serial_options;
       serial.link.stale_after_ns = config.carm.staleAfterNs();
@@ -141,7 +148,18 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
     const drivers::AngulationLinkSource* carm = source.get();
     build.device({role, [carm] { return carm->status(); }, [carm] {
                     const drivers::LinkStatus ls = carm->linkStatus();
-                    return nlohmann::json{{"health", toString(ls.health)}, {"last_rejection", ls.last_rejection}};
+                    const drivers::DeframerCounters& f = ls.counters.frames;
+                    return nlohmann::json{{"health", toString(ls.health)},
+                                          {"last_rejection", ls.last_rejection},
+                                          {"frames", f.frames},
+                                          {"samples", f.samples},
+                                          {"crc_failures", f.crc_failures},
+                                          {"missed_frames", f.missed_frames},
+                                          {"unauthenticated", f.unauthenticated},
+                                          {"auth_failures", f.auth_failures},
+                                          {"replayed", f.replayed},
+                                          {"auth_stale", f.auth_stale},
+                                          {"unknown_senders", ls.counters.unknown_senders}};
                   }});
     return source;
   };

@@ -21,6 +21,7 @@ add_library(carmd_drivers
   # C-arm angulation link: our own wire protocol (docs/angulation-protocol.md) over
   # a serial line (termios) or UDP; plain POSIX/Linux APIs.
   angulation_protocol.cpp
+  angulation_auth.cpp  # HMAC-SHA256 envelopes and the anti-replay window (OpenSSL libcrypto)
   angulation_clock.cpp
   angulation_link.cpp
   angulation_sender.cpp
@@ -44,6 +45,6 @@ add_library(carmd_drivers
 # zlib computes the angulation protocol's CRC-32.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
                                     PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB spdlog::spdlog
-                                            ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY})
+                                            ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY} OpenSSL::Crypto)
 target_include_directories(carmd_drivers SYSTEM PRIVATE ${CARMD_NIFTI_INCLUDE_DIR})
 

@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cctype>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
@@ -21,6 +22,7 @@
 #include <system_error>
 #include <vector>
 
+#include "drivers/angulation_auth.hpp"
 #include "drivers/raw_serial.hpp"
 
 namespace carmd::drivers {
@@ -67,7 +69,7 @@ class Waker {
 class LinkReceiver {
  public:
   explicit LinkReceiver(const AngulationLinkOptions& options)
-      : options_(options), deframer_(options.limits), mapper_(options.clock) {}
+      : options_(options), deframer_(options.limits, options.auth), mapper_(options.clock) {}
 
   DeviceStatusCell& device() { return device_; }
   const DeviceStatusCell& device() const { return device_; }
@@ -103,6 +105,12 @@ class LinkReceiver {
       last_frame_ns_ = receive_ns;
       device_.set(DeviceState::Running);
     }
+  }
+
+  // A datagram from a sender the allow list does not name: dropped unread.
+  void onRefusedSender() {
+    std::lock_guard lock(mutex_);
+    ++counters_.unknown_senders;
   }
 
   // The watchdog, on every wake-up of the reader: open, but no valid frame for
@@ -370,19 +378,80 @@ struct SerialLink final : AngulationLinkSource::Impl {
 // An IPv4 UDP payload is at most 65507 bytes, so a datagram is never truncated.
 constexpr std::size_t kDatagramBytes = 65536;
 
+struct Ipv4Net {
+  std::uint32_t address = 0;  // host order
+  std::uint32_t mask = 0;
+  bool contains(std::uint32_t a) const { return (a & mask) == (address & mask); }
+};
+
+// "10.1.2.3, 10.1.4.0/24" -> networks; throws std::invalid_argument naming the entry.
+std::vector<Ipv4Net> parseAllowList(const std::string& text) {
+  std::vector<Ipv4Net> nets;
+  std::string entry;
+  const auto flush = [&] {
+    if (entry.empty()) return;
+    const auto slash = entry.find('/');
+    const std::string host = entry.substr(0, slash);
+    int bits = 32;
+    if (slash != std::string::npos) {
+      const std::string tail = entry.substr(slash + 1);
+      if (tail.empty() || tail.size() > 2 || !std::all_of(tail.begin(), tail.end(), ::isdigit) ||
+          (bits = std::stoi(tail)) > 32)
+        throw std::invalid_argument("allow: '" + entry + "' has no prefix length 0..32 after '/'");
+    }
+    in_addr a{};
+    if (inet_pton(AF_INET, host.c_str(), &a) != 1)
+      throw std::invalid_argument("allow: '" + entry + "' is not an IPv4 address or a.b.c.d/n network");
+    Ipv4Net n;
+    n.address = ntohl(a.s_addr);
+    n.mask = bits == 0 ? 0u : ~std::uint32_t{0} << (32 - bits);
+    nets.push_back(n);
+    entry.clear();
+  };
+  for (char c : text) {
+    if (c == ',' || c == ' ' || c == '\t') flush();
+    else entry += c;
+  }
+  flush();
+  return nets;
+}
+
+// The link's options with the authentication the configuration asks for, checked
+// against the bind policy: beyond loopback, only allowed senders with a key.
+AngulationLinkOptions securedLinkOptions(const UdpAngulationConfig& c, const sockaddr_in& bind_address,
+                                         const std::vector<Ipv4Net>& allowed) {
+  AngulationLinkOptions link = c.link;
+  const bool loopback = (ntohl(bind_address.sin_addr.s_addr) >> 24) == 127;
+  if (!loopback && (allowed.empty() || c.key_file.empty()))
+    throw std::invalid_argument("angulation UDP bind " + c.bind_address +
+                                " is beyond loopback: it needs allow (the C-arm's address) and key_file (an HMAC "
+                                "key, docs/angulation-protocol.md); bind 127.0.0.1 otherwise");
+  if (!c.key_file.empty()) {
+    link.auth.key = loadAngulationKey(c.key_file, "key_file");
+    link.auth.max_skew_us = static_cast<std::uint64_t>(c.max_skew_ms * 1000.0);
+  }
+  return link;
+}
+
+sockaddr_in bindAddressOf(const UdpAngulationConfig& c) {
+  sockaddr_in address{};
+  if (inet_pton(AF_INET, c.bind_address.c_str(), &address.sin_addr) != 1)
+    throw std::invalid_argument("angulation UDP bind address '" + c.bind_address + "' is not an IPv4 dotted quad");
+  address.sin_family = AF_INET;
+  address.sin_port = htons(c.port);
+  return address;
+}
+
 struct UdpLink final : AngulationLinkSource::Impl {
-  explicit UdpLink(UdpAngulationConfig c)
-      : Impl(c.link,
+  UdpLink(UdpAngulationConfig c, sockaddr_in bind_to, std::vector<Ipv4Net> allowed_senders)
+      : Impl(securedLinkOptions(c, bind_to, allowed_senders),
              // A socket that fails is re-bound soon: from one poll interval, doubling to 2 s.
              {std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::nanoseconds(c.link.poll_interval_ns)),
               std::chrono::milliseconds(2000)}),
-        config(std::move(c)) {
+        config(std::move(c)),
+        address(bind_to),
+        allowed(std::move(allowed_senders)) {
     buffer.resize(kDatagramBytes);
-    if (inet_pton(AF_INET, config.bind_address.c_str(), &address.sin_addr) != 1)
-      throw std::invalid_argument("angulation UDP bind address '" + config.bind_address +
-                                  "' is not an IPv4 dotted quad");
-    address.sin_family = AF_INET;
-    address.sin_port = htons(config.port);
     int error_code = 0;
     if (std::string err = openSocket(&error_code); !err.empty())
       throw std::system_error(error_code, std::generic_category(), err);
@@ -399,7 +468,18 @@ struct UdpLink final : AngulationLinkSource::Impl {
   std::string where() const override { return config.bind_address + ":" + std::to_string(ntohs(address.sin_port)); }
   bool datagrams() const override { return true; }
   const char* readCall() const override { return "recv"; }
-  ssize_t readFd(std::span<std::uint8_t> b) override { return ::recv(fd, b.data(), b.size(), 0); }
+  ssize_t readFd(std::span<std::uint8_t> b) override {
+    sockaddr_in from{};
+    socklen_t length = sizeof from;
+    const ssize_t n = ::recvfrom(fd, b.data(), b.size(), 0, reinterpret_cast<sockaddr*>(&from), &length);
+    if (n >= 0 && !allowed.empty() &&
+        std::none_of(allowed.begin(), allowed.end(), [&](const Ipv4Net& net) { return net.contains(ntohl(from.sin_addr.s_addr)); })) {
+      receiver.onRefusedSender();
+      errno = EAGAIN;  // nothing for the deframer; the next datagram on the next wake-up
+      return -1;
+    }
+    return n;
+  }
   std::string openFd() override { return openSocket(); }
 
   // Returns an error text (and its errno in *error_code), empty on success.
@@ -425,6 +505,7 @@ struct UdpLink final : AngulationLinkSource::Impl {
 
   UdpAngulationConfig config;
   sockaddr_in address{};
+  std::vector<Ipv4Net> allowed;  // empty: any sender (a loopback bind)
 };
 
 }  // namespace
@@ -435,7 +516,11 @@ SerialAngulationSource::SerialAngulationSource(SerialAngulationConfig config)
 }
 
 UdpAngulationSource::UdpAngulationSource(UdpAngulationConfig config)
-    : AngulationLinkSource(std::make_unique<UdpLink>(std::move(config))) {}
+    : AngulationLinkSource([&] {
+        const sockaddr_in bind_to = bindAddressOf(config);
+        std::vector<Ipv4Net> allowed = parseAllowList(config.allow);
+        return std::make_unique<UdpLink>(std::move(config), bind_to, std::move(allowed));
+      }()) {}
 
 std::uint16_t UdpAngulationSource::boundPort() const {
   return ntohs(static_cast<const UdpLink&>(*impl_).address.sin_port);

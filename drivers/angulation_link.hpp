@@ -52,6 +52,7 @@ struct LinkCounters {
   std::uint64_t clock_jumps = 0;
   std::uint64_t datagrams = 0;          // UDP only
   std::uint64_t truncated_datagrams = 0;  // UDP only: larger than the receive buffer
+  std::uint64_t unknown_senders = 0;      // UDP only: datagrams from an address not allowed, dropped unread
 };
 
 struct LinkStatus {
@@ -74,6 +75,7 @@ struct AngulationLinkOptions {
   TimeNs poll_interval_ns = 100 * kNsPerMs;
   AngulationLimits limits;
   ClockMappingConfig clock;
+  AngulationAuthPolicy auth;  // a key: only authenticated frames are used
 };
 
 // ---- Readers ---------------------------------------------------------------
@@ -129,22 +131,33 @@ class SerialAngulationSource final : public AngulationLinkSource {
 };
 
 struct UdpAngulationConfig {
-  std::string bind_address = "0.0.0.0";  // IPv4 dotted quad
-  std::uint16_t port = 0;                // 0: an ephemeral port (see boundPort())
-  AngulationLinkOptions link;
+  std::string bind_address = "127.0.0.1";  // IPv4 dotted quad
+  std::uint16_t port = 0;                  // 0: an ephemeral port (see boundPort())
+  // Senders allowed: IPv4 addresses or networks ("10.1.2.3, 10.1.4.0/24"); "": any
+  // (only with a loopback bind).
+  std::string allow;
+  std::string key_file;  // the HMAC-SHA256 key (hex, a 0600 file); "": frames are not authenticated
+  double max_skew_ms = 2000.0;  // authenticated frames: the sender's clock this close to ours; 0: unchecked
+  AngulationLinkOptions link;  // link.auth is set from key_file and max_skew_ms
 
   // The configured socket ([input.udp]).
   template <class V>
   void visitFields(V& v) {
-    v.field("bind", bind_address, "");
+    v.field("bind", bind_address, "IPv4 address; beyond loopback only with allow and key_file");
     v.field("port", port, "", Range{1, 65535});
+    v.field("allow", allow, "senders allowed: IPv4 addresses or a.b.c.d/n, comma-separated; \"\": any (loopback only)");
+    v.field("key_file", key_file, "HMAC-SHA256 key, hex in a 0600 file: only authenticated frames are used; \"\": none");
+    v.field("max_skew_ms", max_skew_ms, "authenticated frames older or newer than this by our clock are refused; 0: unchecked",
+            Range{0, 3'600'000});
   }
 };
 
 // Reads the protocol from UDP datagrams (one or more whole frames per datagram; a
 // frame never spans datagrams). Binds on construction and throws std::system_error
-// if it cannot. UDP has no connection: silence shows as Stale (and NoSignal); Lost
-// only if the socket itself fails.
+// if it cannot; std::invalid_argument (a bad address or allow list, a bind beyond
+// loopback without allow and key_file) or std::runtime_error (the key file) for a
+// configuration it must not run with. UDP has no connection: silence shows as Stale
+// (and NoSignal); Lost only if the socket itself fails.
 class UdpAngulationSource final : public AngulationLinkSource {
  public:
   explicit UdpAngulationSource(UdpAngulationConfig config);

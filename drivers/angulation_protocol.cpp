@@ -1,6 +1,9 @@
 #include "drivers/angulation_protocol.hpp"
 
+#include <openssl/crypto.h>
+
 #include <bit>
+#include <chrono>
 #include <cmath>
 #include <sstream>
 #include <stdexcept>
@@ -132,7 +135,8 @@ std::optional<std::string> angulationRangeProblem(const Angulation& a, const Ang
   return std::nullopt;
 }
 
-AngulationDeframer::AngulationDeframer(AngulationLimits limits) : limits_(limits) {}
+AngulationDeframer::AngulationDeframer(AngulationLimits limits, AngulationAuthPolicy auth)
+    : limits_(limits), auth_(std::move(auth)) {}
 
 std::vector<DeframedMessage> AngulationDeframer::feed(std::span<const std::uint8_t> bytes) {
   std::vector<DeframedMessage> out;
@@ -218,8 +222,63 @@ void AngulationDeframer::noteSequence(std::uint32_t sequence) {
   last_sequence_ = sequence;
 }
 
-void AngulationDeframer::decodeFrame(std::span<const std::uint8_t> frame, std::vector<DeframedMessage>& out) {
+// Order matters: the tag first (nobody without the key moves the window or learns
+// anything from it), then freshness and the window, then the inner frame's own shape.
+std::optional<std::span<const std::uint8_t>> AngulationDeframer::authenticate(std::span<const std::uint8_t> frame) {
+  const std::span<const std::uint8_t> payload = frame.subspan(kHeaderBytes, frame.size() - kHeaderBytes - kCrcBytes);
+  constexpr std::size_t kInnerMin = kHeaderBytes + kCrcBytes;
+  if (!auth_.key || payload.size() < kAuthPrefixBytes + kInnerMin + kAuthTagBytes || u32At(payload, 0) != auth_.key->id) {
+    ++counters_.auth_failures;
+    return std::nullopt;
+  }
+  const std::size_t signed_bytes = frame.size() - kCrcBytes - kAuthTagBytes;
+  const std::array<std::uint8_t, 32> tag = hmacSha256(auth_.key->bytes, frame.first(signed_bytes));
+  if (CRYPTO_memcmp(tag.data(), frame.data() + signed_bytes, tag.size()) != 0) {
+    ++counters_.auth_failures;
+    return std::nullopt;
+  }
+  const std::uint64_t sequence = u64At(payload, 4);
+  if (auth_.max_skew_us > 0) {
+    const std::uint64_t now =
+        auth_.wall_clock_us ? auth_.wall_clock_us()
+                            : static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::microseconds>(
+                                                             std::chrono::system_clock::now().time_since_epoch())
+                                                             .count());
+    if ((sequence > now ? sequence - now : now - sequence) > auth_.max_skew_us) {
+      ++counters_.auth_stale;
+      return std::nullopt;
+    }
+  }
+  if (replay_window_.check(sequence) != ReplayWindow::Verdict::New) {
+    ++counters_.replayed;
+    return std::nullopt;
+  }
+  replay_window_.accept(sequence);
+  // Authentic: a frame from now on, even if its inside turns out malformed.
   ++counters_.frames;
+  const std::span<const std::uint8_t> inner = payload.subspan(kAuthPrefixBytes, payload.size() - kAuthPrefixBytes - kAuthTagBytes);
+  const bool whole = inner[0] == kSync0 && inner[1] == kSync1 && kHeaderBytes + u16At(inner, 6) + kCrcBytes == inner.size() &&
+                     crc32IsoHdlc(inner.first(inner.size() - kCrcBytes)) == u32At(inner, inner.size() - kCrcBytes);
+  if (!whole || (inner[2] == kVersionMajor && inner[4] == kTypeAuthenticated)) {
+    ++counters_.malformed;
+    return std::nullopt;
+  }
+  return inner;
+}
+
+void AngulationDeframer::decodeFrame(std::span<const std::uint8_t> frame, std::vector<DeframedMessage>& out) {
+  const bool envelope = frame[2] == kVersionMajor && frame[4] == kTypeAuthenticated;
+  if (auth_.key || envelope) {
+    if (!envelope) {
+      ++counters_.unauthenticated;
+      return;
+    }
+    const auto inner = authenticate(frame);
+    if (!inner) return;
+    frame = *inner;
+  } else {
+    ++counters_.frames;
+  }
   if (frame[2] != kVersionMajor) {
     ++counters_.unknown_versions;
     return;

@@ -8,6 +8,7 @@
 // nothing more than this file.
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <optional>
 #include <span>
 #include <string>
@@ -15,6 +16,7 @@
 #include <vector>
 
 #include "core/geometry.hpp"
+#include "drivers/angulation_auth.hpp"
 
 namespace carmd::drivers {
 
@@ -33,7 +35,7 @@ inline constexpr std::size_t kSamplePayloadBytes = 72;     // v1.0 angulation sa
 inline constexpr std::size_t kHeartbeatPayloadBytes = 16;  // v1.0 heartbeat
 inline constexpr std::size_t kSampleFrameBytes = kHeaderBytes + kSamplePayloadBytes + kCrcBytes;  // 84
 
-enum class MessageType : std::uint8_t { Sample = 0x01, Heartbeat = 0x02 };
+enum class MessageType : std::uint8_t { Sample = 0x01, Heartbeat = 0x02, Authenticated = 0x03 };
 
 // Sample flags (payload offset 68).
 inline constexpr std::uint16_t kFlagMoving = 1u << 0;  // the positioner is moving
@@ -98,7 +100,7 @@ struct RejectedSample {
 using DeframedMessage = std::variant<AngulationSample, RejectedSample, CarmHeartbeat>;
 
 struct DeframerCounters {
-  std::uint64_t frames = 0;            // CRC-valid frames of any version and type
+  std::uint64_t frames = 0;            // CRC-valid frames of any version and type (with a key: authentic ones)
   std::uint64_t samples = 0;           // usable samples
   std::uint64_t heartbeats = 0;
   std::uint64_t out_of_range = 0;      // samples outside AngulationLimits
@@ -110,13 +112,29 @@ struct DeframerCounters {
   std::uint64_t unknown_types = 0;     // CRC-valid v1 frames of a type we do not know, skipped
   std::uint64_t malformed = 0;         // CRC-valid v1 frames too short for their type
   std::uint64_t missed_frames = 0;     // sequence numbers skipped between frames (lost on the way)
+  // With a key (AngulationAuthPolicy): CRC-valid frames dropped before they count
+  // as frames at all.
+  std::uint64_t unauthenticated = 0;   // not an authenticated envelope
+  std::uint64_t auth_failures = 0;     // bad tag, another key, no key here, malformed envelope
+  std::uint64_t replayed = 0;          // sequence seen before or behind the window
+  std::uint64_t auth_stale = 0;        // sequence (the sender's clock) too far from ours
+};
+
+// Whether, and how, frames must be authenticated (docs/angulation-protocol.md,
+// "Authenticated frames").
+struct AngulationAuthPolicy {
+  std::optional<AngulationKey> key;  // set: only authenticated frames are used
+  // The auth sequence is the sender's wall clock (µs); farther from ours than this,
+  // a frame is refused (a replay recorded earlier). 0: no freshness check.
+  std::uint64_t max_skew_us = 2'000'000;
+  std::function<std::uint64_t()> wall_clock_us;  // empty: the system clock (tests set it)
 };
 
 // Fed arbitrary chunks of a byte stream (split anywhere); returns whole messages.
 // Single-threaded: the reader thread owns it.
 class AngulationDeframer {
  public:
-  explicit AngulationDeframer(AngulationLimits limits = {});
+  explicit AngulationDeframer(AngulationLimits limits = {}, AngulationAuthPolicy auth = {});
 
   // Appends `bytes` and appends every message they complete to `out`, in order.
   void feed(std::span<const std::uint8_t> bytes, std::vector<DeframedMessage>& out);
@@ -125,7 +143,8 @@ class AngulationDeframer {
   // The end of a datagram: a frame cannot continue in the next one, so bytes held
   // for an unfinished frame are garbage (and are rescanned for a frame first).
   void endOfDatagram(std::vector<DeframedMessage>& out);
-  // A new connection (device reopened): drop held bytes and forget the sequence.
+  // A new connection (device reopened): drop held bytes and forget the sequence
+  // (the anti-replay window stays: a reconnect must not reopen old frames).
   void resetStream();
 
   const DeframerCounters& counters() const { return counters_; }
@@ -136,8 +155,12 @@ class AngulationDeframer {
   void parse(std::vector<DeframedMessage>& out, bool flush);
   void decodeFrame(std::span<const std::uint8_t> frame, std::vector<DeframedMessage>& out);
   void noteSequence(std::uint32_t sequence);
+  // The inner frame of a good, fresh, new authenticated envelope; empty (counted) otherwise.
+  std::optional<std::span<const std::uint8_t>> authenticate(std::span<const std::uint8_t> frame);
 
   AngulationLimits limits_;
+  AngulationAuthPolicy auth_;
+  ReplayWindow replay_window_;
   std::vector<std::uint8_t> buffer_;
   std::size_t start_ = 0;  // first byte not yet consumed
   DeframerCounters counters_;

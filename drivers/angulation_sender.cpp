@@ -28,13 +28,18 @@ namespace {
 
 // ---- Senders ---------------------------------------------------------------------
 
+void AngulationSender::sendFrame(const std::vector<std::uint8_t>& frame) {
+  if (key_) sendBytes(encodeAuthenticatedFrame(*key_, auth_clock_.next(), frame));
+  else sendBytes(frame);
+}
+
 void AngulationSender::sendSample(const Angulation& angulation, std::uint64_t carm_time_us, bool valid) {
-  sendBytes(encodeSampleFrame({sequence_, carm_time_us, angulation, valid}));
+  sendFrame(encodeSampleFrame({sequence_, carm_time_us, angulation, valid}));
   ++sequence_;
 }
 
 void AngulationSender::sendHeartbeat(std::uint64_t carm_time_us, std::uint16_t status) {
-  sendBytes(encodeHeartbeatFrame({sequence_, carm_time_us, status}));
+  sendFrame(encodeHeartbeatFrame({sequence_, carm_time_us, status}));
   ++sequence_;
 }
 

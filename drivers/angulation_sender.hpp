@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <span>
 #include <stop_token>
 #include <string>
@@ -13,6 +14,7 @@
 
 #include "core/geometry.hpp"
 #include "core/time.hpp"
+#include "drivers/angulation_auth.hpp"
 #include "drivers/angulation_protocol.hpp"
 
 namespace carmd::drivers {
@@ -32,12 +34,19 @@ class AngulationSender {
   // Bytes exactly as given: an encoded frame, or noise for fault tests. One UDP datagram.
   virtual void sendBytes(std::span<const std::uint8_t> bytes) = 0;
   std::uint32_t nextSequence() const { return sequence_; }
+  // From now on samples and heartbeats go out authenticated (an envelope with an
+  // HMAC-SHA256 tag, docs/angulation-protocol.md), numbered by the wall clock.
+  void authenticate(AngulationKey key) { key_ = std::move(key); }
 
  protected:
   AngulationSender() = default;
 
  private:
+  void sendFrame(const std::vector<std::uint8_t>& frame);
+
   std::uint32_t sequence_ = 0;
+  std::optional<AngulationKey> key_;
+  AuthSequenceClock auth_clock_;
 };
 
 enum class FdOwnership { Borrowed, Owned };

@@ -17,6 +17,7 @@ packages=(
   # daemon plumbing; libsystemd for sd_notify and the journal
   libspdlog-dev libcli11-dev libtomlplusplus-dev nlohmann-json3-dev libsystemd-dev
   libcpp-httplib-dev  # the status and control API, metrics and web page (HTTP, HTTPS)
+  libssl-dev  # OpenSSL: HTTPS, and HMAC-SHA256 of authenticated angulation frames
   # OpenIGTLink to navigation workstations: the reference library, and its example
   # programs (as source) that the tests build and run as the other side
   libopenigtlink-dev openigtlink-examples

@@ -4,11 +4,15 @@
 // real pseudo-terminal and loopback UDP links. Times appear only as generous safety
 // limits; nothing asserts speed.
 #include <gtest/gtest.h>
+#include <arpa/inet.h>
 #include <fcntl.h>
+#include <netinet/in.h>
 #include <poll.h>
 #include <pthread.h>
 #include <pty.h>
 #include <signal.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
 #include <termios.h>
 #include <unistd.h>
 
@@ -18,17 +22,21 @@
 #include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <functional>
 #include <limits>
 #include <mutex>
+#include <memory>
 #include <random>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "core/geometry.hpp"
 #include "core/time.hpp"
+#include "drivers/angulation_auth.hpp"
 #include "drivers/angulation_link.hpp"
 #include "drivers/angulation_sender.hpp"
 #include "drivers/angulation_protocol.hpp"
@@ -1159,6 +1167,297 @@ TEST(AngulationStreaming, CallableTrajectoryStopsOnRequestAndStampsTheCarmClock)
   const auto samples = collector.samples();
   // Sample k was evaluated at k / 100 s.
   for (std::size_t k = 0; k < samples.size(); ++k) EXPECT_NEAR(samples[k].value.primary_deg, k * 0.01, 1e-9);
+}
+
+// ---- Authenticated frames (protocol 1.1) -------------------------------------------------
+
+// docs/angulation-protocol.md, "Authenticated frames: worked example": the worked
+// example frame in an envelope, key 00 01 .. 1f, auth sequence 2026-12-18T00:00:00Z in
+// µs. Written from the document's tables with Python's hmac/hashlib/zlib, apart from
+// carmd's code.
+const std::string kExampleKeyHex = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
+constexpr std::uint64_t kExampleAuthSequence = 1'797'552'000'000'000;
+const Bytes kAuthenticatedExampleFrame = {
+    0xa5, 0x5a, 0x01, 0x01, 0x03, 0x00, 0x80, 0x00, 0x63, 0x0d, 0xcd, 0x29, 0x00, 0xe0, 0x6c, 0x30,  //
+    0xdd, 0x62, 0x06, 0x00, 0xa5, 0x5a, 0x01, 0x00, 0x01, 0x00, 0x48, 0x00, 0x07, 0x00, 0x00, 0x00,  //
+    0x40, 0x4b, 0x4c, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x3e, 0x40,  //
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x2f, 0xc0, 0x00, 0x00, 0x00, 0x00, 0x00, 0x30, 0x91, 0x40,  //
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x70, 0x87, 0x40, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x24, 0x40,  //
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x6f, 0xc0, 0x00, 0x00, 0x00, 0x00, 0x00, 0xc2, 0x92, 0x40,  //
+    0x02, 0x00, 0x00, 0x00, 0xa0, 0x98, 0x04, 0x23, 0xde, 0x32, 0x48, 0xa9, 0x6d, 0xc3, 0xc7, 0xdd,  //
+    0xd5, 0x45, 0x16, 0x74, 0x15, 0xc0, 0xc0, 0x33, 0x79, 0x16, 0x8c, 0xa2, 0x4f, 0xff, 0x38, 0xf0,  //
+    0x75, 0x76, 0x11, 0xec, 0x5d, 0x19, 0x3b, 0x6f, 0xf4, 0x43, 0xd3, 0xe4};
+
+AngulationKey exampleKey() { return angulationKeyFromHex(kExampleKeyHex, "test key"); }
+
+// A policy with that key whose clock reads `now_us` (the test moves it).
+AngulationAuthPolicy examplePolicy(const std::shared_ptr<std::uint64_t>& now_us) {
+  AngulationAuthPolicy policy;
+  policy.key = exampleKey();
+  policy.wall_clock_us = [now_us] { return *now_us; };
+  return policy;
+}
+
+void fixCrc(Bytes& frame) {
+  const std::uint32_t crc = crc32IsoHdlc(std::span(frame).first(frame.size() - 4));
+  for (int i = 0; i < 4; ++i) frame[frame.size() - 4 + i] = static_cast<std::uint8_t>(crc >> (8 * i));
+}
+
+TEST(AngulationAuth, WorkedExampleMatchesTheDocumentByteForByte) {
+  const AngulationKey key = exampleKey();
+  EXPECT_EQ(key.id, 0x29cd0d63u);  // SHA-256(key) begins 63 0d cd 29
+  EXPECT_EQ(encodeAuthenticatedFrame(key, kExampleAuthSequence, encodeSampleFrame(workedExampleSample())),
+            kAuthenticatedExampleFrame);
+  auto now = std::make_shared<std::uint64_t>(kExampleAuthSequence + 500'000);
+  AngulationDeframer deframer({}, examplePolicy(now));
+  const auto messages = deframer.feed(kAuthenticatedExampleFrame);
+  ASSERT_EQ(messages.size(), 1u);
+  const auto* sample = std::get_if<AngulationSample>(&messages[0]);
+  ASSERT_NE(sample, nullptr);
+  EXPECT_EQ(sample->sequence, 7u);
+  EXPECT_EQ(sample->carm_time_us, 5'000'000u);
+  EXPECT_TRUE(sameAngulation(sample->angulation, workedExampleSample().angulation));
+  EXPECT_EQ(deframer.counters().frames, 1u);
+  EXPECT_EQ(deframer.counters().garbage_bytes, 0u);
+}
+
+TEST(AngulationAuth, KeysAreHexOfAtLeast32Bytes) {
+  EXPECT_THROW(angulationKeyFromHex("00112233", "k"), std::invalid_argument);
+  EXPECT_THROW(angulationKeyFromHex(kExampleKeyHex + "0", "k"), std::invalid_argument);
+  EXPECT_THROW(angulationKeyFromHex(std::string(64, 'g'), "k"), std::invalid_argument);
+  EXPECT_EQ(angulationKeyFromHex("  " + kExampleKeyHex + "\n", "k").bytes, exampleKey().bytes);
+  try {
+    angulationKeyFromHex("0011", "input.udp.key_file /etc/k");
+    FAIL();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("input.udp.key_file /etc/k"), std::string::npos) << e.what();
+  }
+}
+
+TEST(AngulationAuth, WithAKeyOnlyAuthenticFreshNewFramesCount) {
+  auto now = std::make_shared<std::uint64_t>(kExampleAuthSequence);
+  AngulationDeframer deframer({}, examplePolicy(now));
+  // A plain frame, even a perfect one, is not used.
+  EXPECT_TRUE(deframer.feed(kWorkedExampleFrame).empty());
+  EXPECT_EQ(deframer.counters().unauthenticated, 1u);
+  EXPECT_EQ(deframer.counters().frames, 0u);
+  // The authentic frame once; the same bytes again are a replay.
+  EXPECT_EQ(deframer.feed(kAuthenticatedExampleFrame).size(), 1u);
+  EXPECT_TRUE(deframer.feed(kAuthenticatedExampleFrame).empty());
+  EXPECT_EQ(deframer.counters().replayed, 1u);
+  // Any byte changed under the tag (CRC made good again) fails the tag; the
+  // sequence it carries is not burnt by the forgery.
+  const Bytes next = encodeAuthenticatedFrame(exampleKey(), kExampleAuthSequence + 1, kWorkedExampleFrame);
+  for (std::size_t i = 8; i < next.size() - 4; ++i) {
+    Bytes forged = next;
+    forged[i] ^= 0x01;
+    fixCrc(forged);
+    EXPECT_TRUE(deframer.feed(forged).empty()) << "byte " << i;
+  }
+  EXPECT_EQ(deframer.counters().auth_failures, next.size() - 12);
+  EXPECT_EQ(deframer.feed(next).size(), 1u);
+  // Another key: refused.
+  AngulationKey other = angulationKeyFromHex(std::string(64, 'a'), "k");
+  EXPECT_TRUE(deframer.feed(encodeAuthenticatedFrame(other, kExampleAuthSequence + 2, kWorkedExampleFrame)).empty());
+  EXPECT_EQ(deframer.counters().auth_failures, next.size() - 12 + 1);
+  // A frame recorded long ago, or stamped far ahead: stale by the clock.
+  *now = kExampleAuthSequence + 10'000'000;
+  EXPECT_TRUE(deframer.feed(encodeAuthenticatedFrame(exampleKey(), kExampleAuthSequence + 3, kWorkedExampleFrame)).empty());
+  EXPECT_TRUE(deframer.feed(encodeAuthenticatedFrame(exampleKey(), *now + 2'500'000, kWorkedExampleFrame)).empty());
+  EXPECT_EQ(deframer.counters().auth_stale, 2u);
+  EXPECT_EQ(deframer.counters().frames, 2u);
+  EXPECT_EQ(deframer.counters().samples, 2u);
+  EXPECT_EQ(deframer.counters().garbage_bytes, 0u);
+}
+
+TEST(AngulationAuth, WithoutAKeyPlainFramesWorkAndEnvelopesAreRefused) {
+  AngulationDeframer deframer;
+  EXPECT_EQ(deframer.feed(kWorkedExampleFrame).size(), 1u);
+  EXPECT_TRUE(deframer.feed(kAuthenticatedExampleFrame).empty());
+  EXPECT_EQ(deframer.counters().auth_failures, 1u);
+  EXPECT_EQ(deframer.counters().frames, 1u);
+}
+
+TEST(AngulationAuth, AnAuthenticEnvelopeAroundABrokenFrameIsMalformed) {
+  auto now = std::make_shared<std::uint64_t>(kExampleAuthSequence);
+  AngulationDeframer deframer({}, examplePolicy(now));
+  Bytes broken_crc = kWorkedExampleFrame;
+  broken_crc[20] ^= 0xff;
+  const Bytes nested = encodeAuthenticatedFrame(exampleKey(), kExampleAuthSequence, kWorkedExampleFrame);
+  const std::vector<Bytes> insides = {broken_crc, Bytes(kWorkedExampleFrame.begin(), kWorkedExampleFrame.end() - 1),
+                                      nested, Bytes(12, 0xa5)};
+  std::uint64_t sequence = kExampleAuthSequence + 1;
+  for (const Bytes& inside : insides)
+    EXPECT_TRUE(deframer.feed(encodeAuthenticatedFrame(exampleKey(), sequence++, inside)).empty());
+  EXPECT_EQ(deframer.counters().malformed, insides.size());
+  EXPECT_EQ(deframer.counters().samples, 0u);
+}
+
+// The window against a model: a set of accepted numbers. Random arrivals mixing new,
+// late, duplicated and ancient sequence numbers.
+TEST(AngulationAuth, ReplayWindowAcceptsEachNumberOnceAndNoneTooOld) {
+  std::mt19937_64 rng(1313);
+  for (int trial = 0; trial < 50; ++trial) {
+    ReplayWindow window;
+    std::set<std::uint64_t> accepted;
+    std::uint64_t highest = 0;
+    std::uint64_t top = 1'000'000;
+    for (int i = 0; i < 2000; ++i) {
+      std::uint64_t s = 0;
+      switch (rng() % 4) {
+        case 0: s = top += 1 + rng() % 3; break;                 // new
+        case 1: s = top - rng() % 70; break;                     // late, in or just out of the window
+        case 2: s = accepted.empty() ? top : *accepted.rbegin() - rng() % 5; break;  // duplicate-ish
+        default: s = top - 60 - rng() % 200; break;              // old
+      }
+      const bool expect_new = !accepted.count(s) && (accepted.empty() || s + ReplayWindow::kWindow > highest);
+      const ReplayWindow::Verdict v = window.check(s);
+      ASSERT_EQ(v == ReplayWindow::Verdict::New, expect_new) << "trial " << trial << " step " << i << " s " << s;
+      if (v == ReplayWindow::Verdict::New) {
+        window.accept(s);
+        accepted.insert(s);
+        highest = std::max(highest, s);
+      }
+    }
+  }
+}
+
+// The key file: only carmd's user may read it.
+TEST(AngulationAuth, TheKeyFileMustBePrivate) {
+  const std::filesystem::path dir = std::filesystem::temp_directory_path() / ("carmd-key-" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string path = (dir / "carm.key").string();
+  {
+    std::FILE* f = std::fopen(path.c_str(), "w");
+    std::fputs((kExampleKeyHex + "\n").c_str(), f);
+    std::fclose(f);
+  }
+  ::chmod(path.c_str(), 0644);
+  try {
+    loadAngulationKey(path, "input.udp.key_file");
+    FAIL() << "a key others may read was accepted";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("input.udp.key_file " + path), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("chmod 600"), std::string::npos) << e.what();
+  }
+  ::chmod(path.c_str(), 0600);
+  EXPECT_EQ(loadAngulationKey(path, "input.udp.key_file").id, exampleKey().id);
+  EXPECT_THROW(loadAngulationKey((dir / "missing.key").string(), "k"), std::runtime_error);
+  std::filesystem::create_symlink(path, dir / "link.key");
+  EXPECT_THROW(loadAngulationKey((dir / "link.key").string(), "k"), std::runtime_error);
+  std::filesystem::remove_all(dir);
+}
+
+// ---- The UDP link's bind policy, allow list and authentication ---------------------------
+
+std::string writePrivateKeyFile(const std::string& name) {
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("carmd-" + name + "-" + std::to_string(::getpid()) + ".key")).string();
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0600);
+  const std::string text = kExampleKeyHex + "\n";
+  EXPECT_EQ(::write(fd, text.data(), text.size()), static_cast<ssize_t>(text.size()));
+  ::close(fd);
+  return path;
+}
+
+// A datagram from a chosen loopback source address (127/8 is all local on Linux).
+void sendFrom(const std::string& source_address, std::uint16_t port, const Bytes& bytes) {
+  const int fd = ::socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_in from{};
+  from.sin_family = AF_INET;
+  inet_pton(AF_INET, source_address.c_str(), &from.sin_addr);
+  ASSERT_EQ(::bind(fd, reinterpret_cast<sockaddr*>(&from), sizeof from), 0) << std::strerror(errno);
+  sockaddr_in to{};
+  to.sin_family = AF_INET;
+  to.sin_port = htons(port);
+  inet_pton(AF_INET, "127.0.0.1", &to.sin_addr);
+  ASSERT_EQ(::sendto(fd, bytes.data(), bytes.size(), 0, reinterpret_cast<sockaddr*>(&to), sizeof to),
+            static_cast<ssize_t>(bytes.size()));
+  ::close(fd);
+}
+
+TEST(UdpAngulationLink, LoopbackIsTheDefaultAndBeyondItNeedsAllowAndKey) {
+  EXPECT_EQ(UdpAngulationConfig{}.bind_address, "127.0.0.1");
+  for (const char* allow : {"", "10.0.0.5"}) {
+    UdpAngulationConfig config = loopbackConfig();
+    config.bind_address = "0.0.0.0";
+    config.allow = allow;
+    try {
+      UdpAngulationSource source(config);
+      FAIL() << "bound beyond loopback without authentication";
+    } catch (const std::invalid_argument& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find("allow"), std::string::npos) << what;
+      EXPECT_NE(what.find("key_file"), std::string::npos) << what;
+    }
+  }
+  UdpAngulationConfig config = loopbackConfig();
+  config.allow = "127.0.0.1, 10.1.4.0/33";
+  EXPECT_THROW(UdpAngulationSource{config}, std::invalid_argument);
+  config.allow = "c-arm.local";
+  EXPECT_THROW(UdpAngulationSource{config}, std::invalid_argument);
+}
+
+TEST(UdpAngulationLink, OnlyAllowedSendersAreRead) {
+  UdpAngulationConfig config = loopbackConfig();
+  config.allow = "127.0.0.2, 127.0.1.0/24";
+  UdpAngulationSource source(config);
+  Collector collector(source);
+  const Bytes frame = encodeSampleFrame(workedExampleSample());
+  sendFrom("127.0.0.1", source.boundPort(), frame);  // not on the list
+  sendFrom("127.0.0.3", source.boundPort(), frame);  // not on the list
+  sendFrom("127.0.1.9", source.boundPort(), frame);  // in the network
+  sendFrom("127.0.0.2", source.boundPort(), frame);  // named
+  ASSERT_TRUE(collector.waitForCount(2));
+  const LinkStatus status = source.linkStatus();
+  EXPECT_EQ(status.counters.unknown_senders, 2u);
+  EXPECT_EQ(status.counters.frames.frames, 2u);
+  EXPECT_EQ(status.counters.bytes_received, 2 * frame.size()) << "refused datagrams are dropped unread";
+}
+
+TEST(UdpAngulationLink, WithAKeyOnlyTheAuthenticSenderSteersAndReplaysAreDropped) {
+  const std::string key_file = writePrivateKeyFile("udp");
+  UdpAngulationConfig config = loopbackConfig();
+  config.key_file = key_file;
+  UdpAngulationSource source(config);
+  Collector collector(source);
+  UdpAngulationSender plain("127.0.0.1", source.boundPort());
+  plain.sendSample(workedExampleSample().angulation, 1'000);  // no tag: not used
+  UdpAngulationSender carm("127.0.0.1", source.boundPort());
+  carm.authenticate(loadAngulationKey(key_file, "test"));
+  const auto sent = distinctAngulations(10, -20.0);
+  EXPECT_EQ(streamTrajectory(carm, sent, {.rate_hz = 200.0}), 10u);
+  ASSERT_TRUE(collector.waitForCount(10));
+  for (std::size_t i = 0; i < sent.size(); ++i) EXPECT_TRUE(sameAngulation(collector.samples()[i].value, sent[i])) << i;
+  EXPECT_EQ(source.linkStatus().counters.frames.unauthenticated, 1u);
+  EXPECT_TRUE(source.isLive());
+  // An attacker on the wire replays what it recorded: refused, counted, nothing delivered.
+  const Bytes recorded = encodeAuthenticatedFrame(loadAngulationKey(key_file, "test"), 42, kWorkedExampleFrame);
+  plain.sendBytes(recorded);  // far from our clock
+  ASSERT_TRUE(eventually([&] { return source.linkStatus().counters.frames.auth_stale == 1; }));
+  AuthSequenceClock clock;
+  const Bytes fresh = encodeAuthenticatedFrame(loadAngulationKey(key_file, "test"), clock.next(), kWorkedExampleFrame);
+  plain.sendBytes(fresh);
+  plain.sendBytes(fresh);
+  ASSERT_TRUE(eventually([&] { return source.linkStatus().counters.frames.replayed == 1; }));
+  EXPECT_EQ(collector.count(), 11u);
+  std::filesystem::remove(key_file);
+}
+
+TEST(UdpAngulationLink, BeyondLoopbackWithAllowAndKeyBinds) {
+  const std::string key_file = writePrivateKeyFile("any");
+  UdpAngulationConfig config = loopbackConfig();
+  config.bind_address = "0.0.0.0";
+  config.allow = "127.0.0.1";
+  config.key_file = key_file;
+  UdpAngulationSource source(config);
+  Collector collector(source);
+  UdpAngulationSender carm("127.0.0.1", source.boundPort());
+  carm.authenticate(loadAngulationKey(key_file, "test"));
+  carm.sendSample(workedExampleSample().angulation, 1'000);
+  ASSERT_TRUE(collector.waitForCount(1));
+  std::filesystem::remove(key_file);
 }
 
 }  // namespace

@@ -156,6 +156,48 @@ TEST(HilDaemon, RunCapturesVividWithAngulationOverUdp) {
   fs::remove_all(dir);
 }
 
+// Beyond loopback the angulation needs an allow list and a key: refused without,
+// and with them only the authenticated C-arm steers while a plain sender on the
+// same port is dropped and counted.
+TEST(HilDaemon, AngulationBeyondLoopbackTakesOnlyAuthenticatedFrames) {
+  CARMD_REQUIRE_GUEST();
+  bringLoopbackUp();
+  const fs::path dir = freshDir("hil-auth");
+  fs::create_directories(dir);
+  const std::string key = (dir / "carm.key").string();
+  {
+    const int fd = ::open(key.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0600);
+    ASSERT_GE(fd, 0);
+    const std::string hex = "5e1f0c2b9a8d7e6f5a4b3c2d1e0f00112233445566778899aabbccddeeff0011\n";
+    ASSERT_EQ(::write(fd, hex.data(), hex.size()), static_cast<ssize_t>(hex.size()));
+    ::close(fd);
+  }
+  const std::string capture = "run --model " + kData + "/xa-phantom/centerlines.vtk --frames 15 --record " +
+                              (dir / "rec").string() +
+                              " --set 'input.v4l2.device=\"vivid\"' --set 'input.v4l2.formats=[\"GREY\",\"YUYV\"]'"
+                              " --set input.v4l2.fps=30.0 --set detector.width=640 --set detector.height=360"
+                              " --set 'input.angulation=\"udp\"' --set 'input.udp.bind=\"0.0.0.0\"'"
+                              " --set input.udp.port=5013 --set 'input.mirror=\"none\"' --set 'overlay.renderer=\"cpu\"'";
+  const auto refused = runCarmd(capture);
+  EXPECT_EQ(refused.exit_code, 2) << refused.output;
+  EXPECT_NE(refused.output.find("input.udp"), std::string::npos) << refused.output;
+  EXPECT_NE(refused.output.find("key_file"), std::string::npos) << refused.output;
+
+  Background carm("sim angulation --udp 127.0.0.1:5013 --rate 50 --seconds 60 --key-file " + key, "angulation-auth");
+  Background intruder("sim angulation --udp 127.0.0.1:5013 --rate 20 --seconds 60", "angulation-plain");
+  ASSERT_TRUE(datagramArrives(5013, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();
+  const auto r = runCarmd(capture + " --set 'input.udp.allow=\"127.0.0.1\"' --set 'input.udp.key_file=\"" + key + "\"'");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto s = readJson(dir / "rec" / "summary.json");
+  const auto& link = s["devices"]["angulation"];
+  EXPECT_EQ(link["health"], "receiving") << s["devices"] << "\n" << carm.log();
+  EXPECT_GT(link["samples"].get<int>(), 0) << link;
+  EXPECT_GT(link["unauthenticated"].get<int>(), 0) << link << "\n" << intruder.log();
+  EXPECT_EQ(link["auth_failures"].get<int>(), 0) << link;
+  EXPECT_GT(s["overlay_states"]["live"].get<int>(), 5) << s["overlay_states"];
+  fs::remove_all(dir);
+}
+
 TEST(HilDaemon, ReplayIntoV4l2LoopbackIsCapturedByRun) {
   CARMD_REQUIRE_GUEST();
   bringLoopbackUp();
