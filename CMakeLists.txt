@@ -16,6 +16,12 @@ if(CARMD_WERROR)
   add_compile_options(-Werror)
 endif()
 
+# Sanitizers for the whole build (tests included): "address,undefined" or "thread".
+set(CARMD_SANITIZE "" CACHE STRING "sanitizers for every target: address,undefined | thread | empty")
+# libFuzzer targets (fuzz/, built with clang only): every parser of outside input.
+option(CARMD_FUZZ "Build the libFuzzer targets in fuzz/ (clang)" OFF)
+include(${CMAKE_CURRENT_LIST_DIR}/cmake/sanitize.cmake)
+
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 include(GNUInstallDirs)  # bin, etc, share/doc/carmd
 
@@ -51,6 +57,9 @@ add_subdirectory(render)
 add_subdirectory(daemon)
 add_subdirectory(bench)
 add_subdirectory(deploy)
+if(CARMD_FUZZ)
+  add_subdirectory(fuzz)
+endif()
 
 if(BUILD_TESTING)
   find_package(GTest REQUIRED)

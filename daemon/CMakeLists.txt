@@ -15,6 +15,7 @@ add_library(carmd_daemon
   preview.cpp
   status_api.cpp
   http_server.cpp
+  control_requests.cpp  # the control API's request bodies
   # OpenIGTLink (Debian's libopenigtlink 1.11 packs and unpacks the messages)
   igtl_messages.cpp
   igtl_reader.cpp

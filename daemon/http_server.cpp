@@ -15,6 +15,8 @@
 #include <sstream>
 
 #include "core/device_status.hpp"
+#include "core/secret_file.hpp"
+#include "daemon/control_requests.hpp"
 #include "daemon/status_api.hpp"
 #include "daemon/web_assets.hpp"
 
@@ -38,10 +40,9 @@ std::string tokenPath(const HttpOptions& options) {
 std::string loadOrCreateToken(const HttpOptions& options) {
   const std::string path = tokenPath(options);
   const auto fail = [&](const std::string& why) { return ConfigError("http.token_file " + path + ": " + why); };
-  // An existing token: a regular file (no symlink followed) of this user, private.
-  int fd = ::open(path.c_str(), O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
-  if (fd < 0 && errno != ENOENT) throw fail(std::string("cannot open: ") + std::strerror(errno));
-  if (fd < 0) {
+  // A missing token is made; an existing one must be private (core/secret_file.hpp).
+  std::error_code exists_ec;
+  if (!fs::exists(fs::symlink_status(path, exists_ec))) {
     // Written whole to a private new file, then linked into place: a second carmd
     // starting at the same moment reads a complete token, the first one's.
     const fs::path dir = fs::path(path).parent_path();
@@ -70,19 +71,13 @@ std::string loadOrCreateToken(const HttpOptions& options) {
       return token;
     }
     if (link_errno != EEXIST) throw fail(std::string("cannot create: ") + std::strerror(link_errno));
-    fd = ::open(path.c_str(), O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
-    if (fd < 0) throw fail(std::string("cannot open: ") + std::strerror(errno));
   }
-  struct stat st {};
-  std::string text(256, '\0');
-  const bool stat_ok = ::fstat(fd, &st) == 0;
-  const ssize_t n = stat_ok && S_ISREG(st.st_mode) ? ::read(fd, text.data(), text.size()) : -1;
-  ::close(fd);
-  if (!stat_ok || !S_ISREG(st.st_mode)) throw fail("not a regular file");
-  if (st.st_uid != ::geteuid()) throw fail(fmt::format("owned by uid {}, not by carmd's user (uid {})", st.st_uid, ::geteuid()));
-  if ((st.st_mode & 077) != 0)
-    throw fail(fmt::format("group or others may read it (mode {:o}); chmod 600 it", st.st_mode & 0777));
-  text.resize(n > 0 ? static_cast<std::size_t>(n) : 0);
+  std::string text;
+  try {
+    text = readPrivateFile(path, "http.token_file " + path);
+  } catch (const std::runtime_error& e) {
+    throw ConfigError(e.what());
+  }
   std::istringstream in(text);
   std::string token;
   if (!(in >> token) || token.size() < 16) throw fail("holds no token (at least 16 characters on its first line)");
@@ -127,47 +122,6 @@ std::string hostName(const std::string& host) {
 StatusInputs statusInputs(Live& live) {
   return {live.status.snapshot(), live.status.devices(), live.status.deviceStates(), live.preview.counters(),
           live.igtl.stats(), monotonicNowNs()};
-}
-
-// A JSON value as the TOML value text the configuration table reads.
-std::string tomlText(const json& v) {
-  if (v.is_string() || v.is_boolean() || v.is_number()) return v.dump();
-  if (v.is_array()) return v.dump();
-  throw ConfigError("expected a string, number, boolean or array");
-}
-
-// A TOML value text as JSON: the literals the table prints (strings, numbers,
-// booleans, arrays of them) are JSON too; anything else stays text.
-json jsonValue(const std::string& toml) {
-  json v = json::parse(toml, nullptr, false);
-  return v.is_discarded() ? json(toml) : v;
-}
-
-// POST /api/mirror: {"action": ..., and its amounts}.
-struct MirrorCommand {
-  MirrorAction action;
-  double a = 0, b = 0;
-};
-MirrorCommand mirrorCommand(const json& body) {
-  if (!body.is_object() || !body.contains("action") || !body["action"].is_string())
-    throw ConfigError("action: expected one of align, orbit, tilt, distance, resize, next_encoding, toggle_roi");
-  const std::string action = body["action"];
-  const auto number = [&](const char* key, double lo, double hi) {
-    if (!body.contains(key)) return 0.0;
-    if (!body[key].is_number()) throw ConfigError(std::string(key) + ": expected a number");
-    const double v = body[key];
-    if (!(v >= lo && v <= hi)) throw ConfigError(fmt::format("{}: {} is outside [{}, {}]", key, v, lo, hi));
-    return v;
-  };
-  if (action == "align") return {MirrorAction::SnapAlign};
-  if (action == "orbit") return {MirrorAction::Orbit, number("azimuth_deg", -360, 360), number("elevation_deg", -180, 180)};
-  if (action == "tilt") return {MirrorAction::Tilt, number("yaw_deg", -90, 90), number("pitch_deg", -90, 90)};
-  if (action == "distance") return {MirrorAction::Distance, number("delta_mm", -300, 300)};
-  if (action == "resize") return {MirrorAction::Resize, number("delta_mm", -150, 150)};
-  if (action == "next_encoding") return {MirrorAction::NextEncoding};
-  if (action == "toggle_roi") return {MirrorAction::ToggleRoi};
-  throw ConfigError("action: " + action +
-                    " is not one of align, orbit, tilt, distance, resize, next_encoding, toggle_roi");
 }
 
 }  // namespace
@@ -337,38 +291,15 @@ void HttpServer::routes() {
   });
   s.Post("/api/settings", [this, authorised](const httplib::Request& req, httplib::Response& res) {
     if (!authorised(req, res)) return;
-    const json body = json::parse(req.body, nullptr, false);
-    if (!body.is_object() || body.empty())
-      return error(res, 400, "expected a JSON object of settings, e.g. {\"overlay.encoding\": \"HSI\"}");
-    std::vector<std::pair<std::string, std::string>> changes;
-    for (const auto& [key, value] : body.items()) {
-      try {
-        changes.emplace_back(key, tomlText(value));
-      } catch (const ConfigError& e) {
-        return error(res, 400, key + ": " + e.what(), key);
-      }
-    }
-    try {
-      json applied = json::object();
-      for (const auto& [key, value] : live_.control.changeSettings(changes, "POST /api/settings"))
-        applied[key] = jsonValue(value);
-      spdlog::info("http: settings changed: {}", applied.dump());
-      reply(res, 200, {{"applied", applied}});
-    } catch (const SettingError& e) {
-      error(res, 400, e.what(), e.key);
-    }
+    const HttpReply r = postSettings(live_.control, req.body);
+    res.status = r.status;
+    res.set_content(r.body, "application/json");
   });
   s.Post("/api/mirror", [this, authorised](const httplib::Request& req, httplib::Response& res) {
     if (!authorised(req, res)) return;
-    const json body = json::parse(req.body, nullptr, false);
-    try {
-      const MirrorCommand c = mirrorCommand(body);
-      live_.control.mirror(c.action, c.a, c.b);
-      reply(res, 202, {{"queued", toString(c.action)}});
-    } catch (const ConfigError& e) {
-      const std::string what = e.what();
-      error(res, 400, what, what.substr(0, what.find(':')));
-    }
+    const HttpReply r = postMirror(live_.control, req.body);
+    res.status = r.status;
+    res.set_content(r.body, "application/json");
   });
 
   s.Get("/api/frame.jpg", [this](const httplib::Request& req, httplib::Response& res) {

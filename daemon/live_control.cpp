@@ -25,7 +25,8 @@ std::vector<std::pair<std::string, std::string>> LiveControl::changeSettings(
   for (const auto& [key, value] : changes) {
     if (std::find(live.begin(), live.end(), key) == live.end()) {
       const auto keys = configKeys();
-      const bool known = std::any_of(keys.begin(), keys.end(), [&](const ConfigKey& k) { return k.key == key; });
+      const std::string& name = key;  // clang 14 cannot capture a structured binding
+      const bool known = std::any_of(keys.begin(), keys.end(), [&](const ConfigKey& k) { return k.key == name; });
       throw SettingError(key, origin + ": " + key +
                                   (known ? ": cannot change while running (set it in the configuration and restart)"
                                          : ": unknown setting"));

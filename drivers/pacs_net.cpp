@@ -377,31 +377,18 @@ FetchResult pacsFetch(const PacsPeer& peer, const PacsSession& session, const Fe
   return result;
 }
 
-namespace {
-
-bool isLoopback(const std::string& host) {
-  in_addr a4{};
-  if (inet_pton(AF_INET, host.c_str(), &a4) == 1) return (ntohl(a4.s_addr) >> 24) == 127;
-  in6_addr a6{};
-  if (inet_pton(AF_INET6, host.c_str(), &a6) == 1)
-    return IN6_IS_ADDR_LOOPBACK(&a6) ||
-           (IN6_IS_ADDR_V4MAPPED(&a6) && a6.s6_addr[12] == 127);
-  return host == "localhost";
-}
-
-// Why a received object cannot be stored ("" when it can): its UIDs against the
-// command's, and native pixel data against the size its attributes declare.
-std::string malformation(const T_DIMSE_C_StoreRQ& req, DcmDataset& ds) {
+std::string receivedObjectProblem(DcmDataset& ds, const std::string& command_sop_class,
+                                  const std::string& command_sop_instance) {
   OFString cls, inst;
   ds.findAndGetOFString(DCM_SOPClassUID, cls);
   ds.findAndGetOFString(DCM_SOPInstanceUID, inst);
   if (cls.empty()) return "no SOP Class UID";
   if (!validUid(inst.c_str())) return "SOP Instance UID \"" + std::string(inst.c_str()) + "\" is not a valid UID";
-  if (cls != req.AffectedSOPClassUID)
-    return "SOP Class UID " + std::string(cls.c_str()) + " differs from the command's " + req.AffectedSOPClassUID;
-  if (inst != req.AffectedSOPInstanceUID)
+  if (cls != command_sop_class.c_str())
+    return "SOP Class UID " + std::string(cls.c_str()) + " differs from the command's " + command_sop_class;
+  if (inst != command_sop_instance.c_str())
     return "SOP Instance UID " + std::string(inst.c_str()) + " differs from the command's " +
-           req.AffectedSOPInstanceUID;
+           command_sop_instance;
   DcmElement* pixels = nullptr;
   if (ds.findAndGetElement(DCM_PixelData, pixels).good() && !DcmXfer(ds.getOriginalXfer()).isEncapsulated()) {
     Uint16 rows = 0, cols = 0, spp = 1, bits = 0;
@@ -420,6 +407,22 @@ std::string malformation(const T_DIMSE_C_StoreRQ& req, DcmDataset& ds) {
              " frames at " + std::to_string(bits) + " bits need " + std::to_string(need);
   }
   return {};
+}
+
+namespace {
+
+bool isLoopback(const std::string& host) {
+  in_addr a4{};
+  if (inet_pton(AF_INET, host.c_str(), &a4) == 1) return (ntohl(a4.s_addr) >> 24) == 127;
+  in6_addr a6{};
+  if (inet_pton(AF_INET6, host.c_str(), &a6) == 1)
+    return IN6_IS_ADDR_LOOPBACK(&a6) ||
+           (IN6_IS_ADDR_V4MAPPED(&a6) && a6.s6_addr[12] == 127);
+  return host == "localhost";
+}
+
+std::string malformation(const T_DIMSE_C_StoreRQ& req, DcmDataset& ds) {
+  return receivedObjectProblem(ds, req.AffectedSOPClassUID, req.AffectedSOPInstanceUID);
 }
 
 // DcmSCP (DCMTK 3.6.7) binds every interface and takes no bind address. For a

@@ -11,6 +11,8 @@
 
 #include "core/error.hpp"
 
+class DcmDataset;  // DCMTK
+
 namespace carmd::drivers {
 
 // A PACS (or any DICOM application entity) on the network.
@@ -82,6 +84,12 @@ struct ListenerCounters {
   std::uint64_t refused_objects = 0;
   std::uint64_t refused_associations = 0;
 };
+
+// Why an object the C-STORE SCP received cannot be stored ("" when it can): its UIDs
+// against the C-STORE command's, and native pixel data against the size its attributes
+// declare. What pacsListen checks before saving; a free function for tests and fuzz/.
+std::string receivedObjectProblem(DcmDataset& ds, const std::string& command_sop_class,
+                                  const std::string& command_sop_instance);
 
 // A C-STORE SCP: stores each valid object as out_dir/<SOPInstanceUID>.dcm, refuses
 // (with an error log and a failure status) objects that are malformed, and refuses

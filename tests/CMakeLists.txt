@@ -29,6 +29,17 @@ target_link_libraries(carmd_config_tests PRIVATE carmd_daemon GTest::gtest_main)
 target_compile_definitions(carmd_config_tests PRIVATE CARMD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(carmd_config_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
 
+# Inputs that once crashed a libFuzzer target (fuzz/, docs/fuzzing.md), run through the
+# targets' own harness code (built here without libFuzzer), and the hand-written seeds.
+set(CARMD_FUZZ_HARNESSES angulation_serial angulation_udp hid_descriptor hid_recording config xa_run
+    volume_metaimage volume_nrrd volume_nifti volume_dicom vtk_legacy vtk_xml igtl http_settings http_mirror
+    pacs_received support)
+list(TRANSFORM CARMD_FUZZ_HARNESSES REPLACE "(.+)" "${PROJECT_SOURCE_DIR}/fuzz/fuzz_\\1.cpp")
+add_executable(carmd_fuzz_regression_tests test_fuzz_regressions.cpp ${CARMD_FUZZ_HARNESSES})
+target_link_libraries(carmd_fuzz_regression_tests PRIVATE carmd_daemon DCMTK::DCMTK GTest::gtest_main)
+target_compile_definitions(carmd_fuzz_regression_tests PRIVATE CARMD_FUZZ_NO_MAIN CARMD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gtest_discover_tests(carmd_fuzz_regression_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+
 # The renderer on this machine's EGL/OpenGL (Mesa llvmpipe without a GPU).
 add_executable(carmd_render_tests test_render.cpp)
 target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_render GTest::gtest_main)
