@@ -86,7 +86,7 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   Surfaces surfaces(options.config);
   options.live = &surfaces.live;
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
-  if (flags.volume_path) options.volume = readVolume(*flags.volume_path);
+  if (flags.volume_path) options.volume = readVolume(*flags.volume_path, options.config.limits);
   PacsAutoSend pacs(options.config.pacs);  // [pacs]: the finished recording goes to the PACS
   const int rc = flags.sim ? runSimulated(options, stop) : runDevices(options, stop);
   if (rc == 0 && options.record_dir) pacs.recordingFinished(*options.record_dir);
@@ -102,7 +102,7 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
   replay.run.live = &surfaces.live;
   replay.dicom_paths = dicom_paths;
   replay.model = loadVesselModel(*flags.model_path);
-  if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path);
+  if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path, replay.run.config.limits);
   if (pose_path) {
     const PoseFile file = readPoseFile(*pose_path);
     replay.pose = file.pose;
@@ -193,7 +193,7 @@ int commandRender(const RenderFlags& f) {
   as_run.primary_deg = f.primary_deg;
   as_run.secondary_deg = f.secondary_deg;
   Config config = loadConfig(f.config_path, overridesFrom(as_run));
-  const Volume volume = readVolume(f.volume_path);
+  const Volume volume = readVolume(f.volume_path, config.limits);
   const auto window = valueWindow(volume, config.overlay.value_min, config.overlay.value_max);
   if (!f.soi.empty() && f.soi.size() != 3) throw UsageError("render: --soi takes three numbers (x y z, LPS mm)");
   const Eigen::Vector3d soi = f.soi.empty() ? volumeCenter(volume) : Eigen::Vector3d(f.soi[0], f.soi[1], f.soi[2]);

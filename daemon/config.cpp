@@ -60,6 +60,7 @@ OptionList describe(Config& c) {
   v.section("http", "the status and control API and its web page (docs/http-api.md)").fields(c.http);
   v.section("pacs", "sending finished recordings to the PACS (docs/pacs.md)").fields(c.pacs);
   v.section("igtl", "the OpenIGTLink server for navigation workstations (docs/openigtlink.md)").fields(c.igtl);
+  v.section("limits", "memory one input may take once read; larger ones are refused before loading").fields(c.limits);
   return v;
 }
 

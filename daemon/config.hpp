@@ -14,6 +14,7 @@
 
 #include "core/error.hpp"
 #include "core/geometry.hpp"
+#include "core/input_limits.hpp"
 #include "core/mirror_controller.hpp"
 #include "core/options.hpp"
 #include "daemon/http_options.hpp"
@@ -203,6 +204,7 @@ struct Config {
   HttpOptions http;
   PacsOptions pacs;
   IgtlOptions igtl;
+  InputLimits limits;  // memory one volume or XA run may take
 };
 
 // What `carmd config` prints: every key with its default and doc, from the table.

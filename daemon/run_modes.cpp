@@ -201,7 +201,7 @@ int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   std::optional<drivers::GeTablePosition> reference = replay.table_reference;
   nlohmann::json table_mm = nlohmann::json::array();
   for (const std::string& path : replay.dicom_paths) {
-    drivers::XaRun recorded = drivers::readXaRun(path);
+    drivers::XaRun recorded = drivers::readXaRun(path, replay.run.config.limits);
     if (!reference) reference = recorded.ge_table;
     const Eigen::Vector3d table = drivers::geTableDisplacementLps(recorded.ge_table, *reference);
     for (Angulation& a : recorded.angulation) a.table_mm = table;

@@ -246,8 +246,15 @@ Vector3i parseDims(const std::string& file, const std::string& field, std::strin
 
 // A Volume with validated geometry and room for its voxels.
 Volume makeVolume(const std::string& file, const GeometryFields& fields, const Vector3i& dims, const Vector3d& spacing,
-                  const Vector3d& origin, const Matrix3d& direction) {
+                  const Vector3d& origin, const Matrix3d& direction, const InputLimits& limits) {
   checkDims(file, fields.dims, dims);
+  const double bytes = static_cast<double>(dims[0]) * dims[1] * dims[2] * sizeof(float);
+  if (bytes > static_cast<double>(limits.volumeBytes())) {
+    std::ostringstream os;
+    os << dims[0] << " x " << dims[1] << " x " << dims[2] << " voxels take " << std::lround(bytes / (1024.0 * 1024.0))
+       << " MiB, more than limits.max_volume_mib = " << limits.max_volume_mib;
+    fail(file, fields.dims, os.str());
+  }
   for (int a = 0; a < 3; ++a) {
     if (!std::isfinite(spacing[a]) || spacing[a] <= 0.0) {
       std::ostringstream os;

@@ -42,8 +42,9 @@ struct GeometryFields {
 // A Volume with validated geometry and room for its voxels: each size in [2, kMaxVolumeDim]
 // and at most kMaxVolumeVoxels in all, spacing finite and > 0, origin finite, direction
 // columns normalized and orthogonal (Volume::patientToVoxel inverts it by transposing).
+// Also refuses, naming the size field, a volume larger than limits.max_volume_mib.
 Volume makeVolume(const std::string& file, const GeometryFields& fields, const Vector3i& dims, const Vector3d& spacing,
-                  const Vector3d& origin, const Matrix3d& direction);
+                  const Vector3d& origin, const Matrix3d& direction, const InputLimits& limits);
 
 // An axis-scaled direction matrix (NRRD space directions, NIfTI sform) split into spacing
 // (column lengths) and a direction (makeVolume normalizes the columns).
@@ -105,12 +106,12 @@ void readSamples(ByteSource& src, const std::string& file, Scalar type, bool big
 // The formats (volume_metaimage.cpp, volume_nrrd.cpp, volume_nifti.cpp,
 // volume_dicom_series.cpp); readVolume picks one by the path.
 
-Volume readMetaImage(const std::string& file);
-Volume readNrrd(const std::string& file);
-Volume readNifti(const std::string& file);
+Volume readMetaImage(const std::string& file, const InputLimits& limits);
+Volume readNrrd(const std::string& file, const InputLimits& limits);
+Volume readNifti(const std::string& file, const InputLimits& limits);
 // A folder of DICOM slices (files that are not DICOM are skipped), or one DICOM file.
-Volume readDicomDirectory(const std::string& dir);
-Volume readDicomFile(const std::string& file);
+Volume readDicomDirectory(const std::string& dir, const InputLimits& limits);
+Volume readDicomFile(const std::string& file, const InputLimits& limits);
 bool hasDicomPreamble(const std::string& file);
 
 }  // namespace carmd::volume_detail

@@ -248,7 +248,8 @@ void decodeDicomFrame(DcmDataset& ds, const DicomFrame& f, float* slab) {
   }
 }
 
-Volume readDicom(const std::string& where, const std::vector<std::string>& files, bool is_directory) {
+Volume readDicom(const std::string& where, const std::vector<std::string>& files, bool is_directory,
+                  const InputLimits& limits) {
   std::vector<DicomFrame> frames = collectDicomFrames(files, is_directory);
   if (frames.empty()) fail(where, "PixelData", "no DICOM image found");
   checkSameGrid(where, frames);
@@ -260,7 +261,8 @@ Volume readDicom(const std::string& where, const std::vector<std::string>& files
                              {"Columns/Rows/slice count", "PixelSpacing/ImagePositionPatient", "ImagePositionPatient",
                               "ImageOrientationPatient"},
                              Vector3i(first.columns, first.rows, static_cast<int>(frames.size())),
-                             Vector3d(first.column_spacing, first.row_spacing, slice_spacing), first.position, axes);
+                             Vector3d(first.column_spacing, first.row_spacing, slice_spacing), first.position, axes,
+                             limits);
 
   // Decode file by file (a multi-frame file is loaded once), each frame into its slab.
   std::map<std::string, std::vector<size_t>> slices_of_file;
@@ -292,8 +294,12 @@ bool hasDicomPreamble(const std::string& file) {
   return in.read(magic, sizeof magic) && std::memcmp(magic + 128, "DICM", 4) == 0;
 }
 
-Volume readDicomDirectory(const std::string& dir) { return readDicom(dir, filesIn(dir), true); }
+Volume readDicomDirectory(const std::string& dir, const InputLimits& limits) {
+  return readDicom(dir, filesIn(dir), true, limits);
+}
 
-Volume readDicomFile(const std::string& file) { return readDicom(file, {file}, false); }
+Volume readDicomFile(const std::string& file, const InputLimits& limits) {
+  return readDicom(file, {file}, false, limits);
+}
 
 }  // namespace carmd::volume_detail

@@ -30,6 +30,7 @@
 #include <string>
 
 #include "core/error.hpp"
+#include "core/input_limits.hpp"
 #include "core/volume.hpp"
 
 namespace carmd {
@@ -52,7 +53,8 @@ inline constexpr int kMaxVolumeDim = 4096;
 inline constexpr double kMaxVolumeVoxels = 1.1e9;
 
 // Reads the volume at path (see the formats above). Throws VolumeError naming the file and
-// the offending header field or DICOM attribute.
-Volume readVolume(const std::string& path);
+// the offending header field or DICOM attribute, also when the volume would take more
+// than limits.max_volume_mib (checked from the header, before allocating).
+Volume readVolume(const std::string& path, const InputLimits& limits = {});
 
 }  // namespace carmd

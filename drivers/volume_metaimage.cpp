@@ -73,7 +73,7 @@ Matrix3d metaDirection(const MetaHeader& h, const std::string& file) {
   return d;
 }
 
-Volume metaGeometry(const MetaHeader& h, const std::string& file) {
+Volume metaGeometry(const MetaHeader& h, const std::string& file, const InputLimits& limits) {
   const std::string& ndims = requireField(h.keys, file, "NDims");
   if (parseInteger(file, "NDims", std::string(trim(ndims))) != 3)
     fail(file, "NDims", ndims + " not supported (must be 3)");
@@ -82,7 +82,7 @@ Volume metaGeometry(const MetaHeader& h, const std::string& file) {
   const std::string* offset = findField(h.keys, {"Offset", "Origin", "Position"});
   return makeVolume(file, {"DimSize", "ElementSpacing", "Offset", "TransformMatrix"}, dims,
                     spacing ? parseVector3(file, "ElementSpacing", *spacing) : Vector3d::Ones(),
-                    offset ? parseVector3(file, "Offset", *offset) : Vector3d::Zero(), metaDirection(h, file));
+                    offset ? parseVector3(file, "Offset", *offset) : Vector3d::Zero(), metaDirection(h, file), limits);
 }
 
 void checkMetaLayout(const MetaHeader& h, const std::string& file) {
@@ -142,12 +142,12 @@ void openMetaDataFile(const MetaHeader& h, const std::string& file, const MetaEn
 
 }  // namespace
 
-Volume readMetaImage(const std::string& file) {
+Volume readMetaImage(const std::string& file, const InputLimits& limits) {
   std::ifstream header_in = openBinary(file);
   const MetaHeader h = readMetaHeader(header_in, file);
   checkMetaLayout(h, file);
   const MetaEncoding e = metaEncoding(h, file);
-  Volume volume = metaGeometry(h, file);
+  Volume volume = metaGeometry(h, file, limits);
 
   std::ifstream detached;
   std::istream* in = &header_in;

@@ -153,7 +153,7 @@ Eigen::Matrix<double, 3, 4> affineOf(const nifti_dmat44& m) {
 // -> the volume. The transform: sform if sform_code > 0, else qform if qform_code > 0, else
 // pixdim alone (nifti1.h's methods 3, 2 and 1), then RAS+ -> LPS.
 template <class Header>
-Volume readNiftiWith(const std::string& file, const Header& h, bool swapped) {
+Volume readNiftiWith(const std::string& file, const Header& h, bool swapped, const InputLimits& limits) {
   constexpr size_t kHeaderSize = sizeof(Header);  // 348 or 540
   const std::string_view magic(h.magic, 3);
   if (magic == "ni1" || magic == "ni2") fail(file, "magic", "two-file NIfTI (.hdr + .img) not supported");
@@ -178,7 +178,7 @@ Volume readNiftiWith(const std::string& file, const Header& h, bool swapped) {
                              "srow_x/srow_y/srow_z (sform)"}
       : h.qform_code > 0 ? GeometryFields{"dim", "pixdim", "qoffset_x/y/z (qform)", "quatern_b/c/d (qform)"}
                          : GeometryFields{"dim", "pixdim", "qoffset", "qform"};
-  Volume volume = makeVolume(file, fields, dims, sform ? columnNorms(axes) : pixdim, origin, axes);
+  Volume volume = makeVolume(file, fields, dims, sform ? columnNorms(axes) : pixdim, origin, axes, limits);
 
   const double vox_offset = static_cast<double>(h.vox_offset);
   if (!std::isfinite(vox_offset) || vox_offset < static_cast<double>(kHeaderSize) || vox_offset > 1e12)
@@ -200,7 +200,7 @@ Volume readNiftiWith(const std::string& file, const Header& h, bool swapped) {
 
 }  // namespace
 
-Volume readNifti(const std::string& file) {
+Volume readNifti(const std::string& file, const InputLimits& limits) {
   quietLibnifti();
   int version = 0;
   // Only the version from this first read: nifti_read_header leaves the header in the
@@ -209,10 +209,10 @@ Volume readNifti(const std::string& file) {
   int swapped = 0;
   if (probe && version == 1) {
     const std::unique_ptr<nifti_1_header, FreeDeleter> h(nifti_read_n1_hdr(file.c_str(), &swapped, 0));
-    if (h) return readNiftiWith(file, *h, swapped != 0);
+    if (h) return readNiftiWith(file, *h, swapped != 0, limits);
   } else if (probe && version == 2) {
     const std::unique_ptr<nifti_2_header, FreeDeleter> h(nifti_read_n2_hdr(file.c_str(), &swapped, 0));
-    if (h) return readNiftiWith(file, *h, swapped != 0);
+    if (h) return readNiftiWith(file, *h, swapped != 0, limits);
   }
   failUnreadableHeader(file);
 }

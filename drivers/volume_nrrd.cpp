@@ -127,7 +127,7 @@ Vector3d nrrdSpaceToLps(const std::string& file, const std::string& space) {
            "left-anterior-superior)");
 }
 
-Volume nrrdGeometry(const NrrdHeader& h, const std::string& file) {
+Volume nrrdGeometry(const NrrdHeader& h, const std::string& file, const InputLimits& limits) {
   const std::string& dimension = requireField(h.fields, file, "dimension");
   if (parseInteger(file, "dimension", dimension) != 3)
     fail(file, "dimension", dimension + " not supported (must be 3)");
@@ -140,14 +140,14 @@ Volume nrrdGeometry(const NrrdHeader& h, const std::string& file) {
     const std::string* spacings = findField(h.fields, {"spacings"});
     return makeVolume(file, {"sizes", "spacings", "space origin", "space directions"}, dims,
                       spacings ? parseVector3(file, "spacings", *spacings) : Vector3d::Ones(), Vector3d::Zero(),
-                      Matrix3d::Identity());
+                      Matrix3d::Identity(), limits);
   }
   const Eigen::DiagonalMatrix<double, 3> to_lps(nrrdSpaceToLps(file, *space));
   const Matrix3d axes = to_lps * parseSpaceDirections(file, requireField(h.fields, file, "space directions"));
   const std::string* origin = findField(h.fields, {"space origin"});
   const Vector3d origin_lps = origin ? Vector3d(to_lps * parseSpaceOrigin(file, *origin)) : Vector3d::Zero();
   return makeVolume(file, {"sizes", "space directions", "space origin", "space directions"}, dims, columnNorms(axes),
-                    origin_lps, axes);
+                    origin_lps, axes, limits);
 }
 
 bool nrrdBigEndian(const NrrdHeader& h, const std::string& file, Scalar type) {
@@ -190,7 +190,7 @@ std::istream& nrrdDataStream(const NrrdHeader& h, const std::string& file, std::
 
 }  // namespace
 
-Volume readNrrd(const std::string& file) {
+Volume readNrrd(const std::string& file, const InputLimits& limits) {
   std::ifstream header_in = openBinary(file);
   const NrrdHeader h = readNrrdHeader(header_in, file);
   const Scalar type = nrrdType(file, requireField(h.fields, file, "type"));
@@ -198,7 +198,7 @@ Volume readNrrd(const std::string& file) {
   const bool gzip = encoding == "gzip" || encoding == "gz";
   if (!gzip && encoding != "raw") fail(file, "encoding", "'" + encoding + "' not supported (raw, gzip)");
   const bool big_endian = nrrdBigEndian(h, file, type);
-  Volume volume = nrrdGeometry(h, file);
+  Volume volume = nrrdGeometry(h, file, limits);
   long long byte_skip = nrrdByteSkip(h, file, gzip);
 
   std::ifstream detached;

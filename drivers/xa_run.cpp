@@ -189,6 +189,16 @@ PixelFormat pixelFormatOf(const Attributes& a, std::vector<std::string>& notes) 
 
 // Frame by frame through drivers/dicom_pixels: the stored values (BitsStored bits),
 // MONOCHROME1 inverted to MONOCHROME2; no modality or VOI LUT.
+// The decoded frames' memory (GreyImage: 16 bits a pixel) against the limit, from
+// Rows, Columns and NumberOfFrames before any frame is decoded.
+void checkRunSize(const Attributes& a, const PixelFormat& pf, const InputLimits& limits) {
+  const double bytes = static_cast<double>(pf.rows) * pf.columns * static_cast<double>(pf.frames) * sizeof(std::uint16_t);
+  if (bytes > static_cast<double>(limits.runBytes()))
+    fail(a.path(), std::to_string(pf.frames) + " frames of " + std::to_string(pf.columns) + " x " + std::to_string(pf.rows) +
+                       " (NumberOfFrames, Columns, Rows) take " + std::to_string(std::llround(bytes / (1024.0 * 1024.0))) +
+                       " MiB decoded, more than limits.max_run_mib = " + std::to_string(static_cast<long long>(limits.max_run_mib)));
+}
+
 std::vector<GreyImage> decodeFrames(const Attributes& a, const PixelFormat& pf) {
   if (!a.dataset().tagExists(DCM_PixelData)) fail(a.path(), label(DCM_PixelData) + " missing");
   const DicomPixels pixels(static_cast<DcmDataset&>(a.dataset()));
@@ -664,7 +674,7 @@ bool XaShutter::contains(double col, double row) const {
   return true;
 }
 
-XaRun readXaFramesOnly(const std::string& path) {
+XaRun readXaFramesOnly(const std::string& path, const InputLimits& limits) {
   Opened o = open(path);
   readCommon(o);
   std::string why_not;
@@ -674,11 +684,12 @@ XaRun readXaFramesOnly(const std::string& path) {
     o.run.spacing_source = "unknown";
     o.run.notes.push_back(why_not + ": detector spacing NaN");
   }
+  checkRunSize(o.attributes, o.pf, limits);
   o.run.frames = decodeFrames(o.attributes, o.pf);
   return std::move(o.run);
 }
 
-XaRun readXaRun(const std::string& path) {
+XaRun readXaRun(const std::string& path, const InputLimits& limits) {
   Opened o = open(path);
   const Attributes& a = o.attributes;
   XaRun& run = o.run;
@@ -695,6 +706,7 @@ XaRun readXaRun(const std::string& path) {
   if (run.patient_position.empty())
     run.notes.push_back("PatientPosition (0018,5100) absent: HFS assumed by the geometry");
   validateGeometry(run);
+  checkRunSize(a, o.pf, limits);
   run.frames = decodeFrames(a, o.pf);
   return std::move(o.run);
 }

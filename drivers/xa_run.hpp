@@ -12,6 +12,7 @@
 
 #include "core/error.hpp"
 #include "core/geometry.hpp"
+#include "core/input_limits.hpp"
 #include "core/image.hpp"
 #include "core/time.hpp"
 
@@ -87,10 +88,10 @@ struct XaRun {
 
 // Frames, timing and geometry; every frame's geometry is checked with makeCarmView.
 // Throws XaError where the file cannot be read or its geometry cannot be known.
-XaRun readXaRun(const std::string& path);
+XaRun readXaRun(const std::string& path, const InputLimits& limits = {});
 
 // Frames, timing and shutter only, for files without positioner attributes (angulation
 // stays empty; the detector spacing is filled where the file allows it, NaN otherwise).
-XaRun readXaFramesOnly(const std::string& path);
+XaRun readXaFramesOnly(const std::string& path, const InputLimits& limits = {});
 
 }  // namespace carmd::drivers

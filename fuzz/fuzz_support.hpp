@@ -6,6 +6,8 @@
 #include <string_view>
 #include <vector>
 
+#include "core/input_limits.hpp"
+
 // Each target's entry point. The fuzz build makes it libFuzzer's; built with
 // CARMD_FUZZ_NO_MAIN (tests/test_fuzz_regressions.cpp) it is carmd_fuzz_NAME, so the
 // regression tests run the very same code on the inputs that once crashed.
@@ -16,6 +18,16 @@
 #endif
 
 namespace carmd::fuzz {
+
+// The memory limits the file targets read with: well under libFuzzer's
+// -malloc_limit_mb (2048), so a header claiming a huge volume or run must be refused
+// by carmd's own check (a clear error) rather than reach the allocator.
+inline carmd::InputLimits limits() {
+  carmd::InputLimits l;
+  l.max_volume_mib = 512;
+  l.max_run_mib = 512;
+  return l;
+}
 
 // Quietens logging (spdlog off) once per process; every target calls it first.
 void quiet();

@@ -24,11 +24,11 @@ CARMD_FUZZ_TARGET(volume_dicom) {
   for (std::size_t i = 0; i < files.size(); ++i)
     (void)fuzz::writeScratch("series/slice" + std::to_string(i) + ".dcm", files[i]);
   try {
-    (void)readVolume(dir + "/slice0.dcm");
+    (void)readVolume(dir + "/slice0.dcm", fuzz::limits());
   } catch (const InputError&) {
   }
   if (files.size() > 1) try {
-      (void)readVolume(dir);
+      (void)readVolume(dir, fuzz::limits());
     } catch (const InputError&) {
     }
   return 0;

@@ -10,7 +10,7 @@ CARMD_FUZZ_TARGET(volume_metaimage) {
   fuzz::quiet();
   const std::string path = fuzz::writeScratch("volume.mha", data, size);
   try {
-    (void)readVolume(path);
+    (void)readVolume(path, fuzz::limits());
   } catch (const InputError&) {
   }
   return 0;

@@ -11,12 +11,12 @@ CARMD_FUZZ_TARGET(xa_run) {
   fuzz::quiet();
   const std::string path = fuzz::writeScratch("run.dcm", data, size);
   try {
-    const drivers::XaRun run = drivers::readXaRun(path);
+    const drivers::XaRun run = drivers::readXaRun(path, fuzz::limits());
     if (!run.frames.empty()) (void)run.shutter.contains(run.frames[0].width / 2.0, run.frames[0].height / 2.0);
   } catch (const InputError&) {
   }
   try {
-    (void)drivers::readXaFramesOnly(path);
+    (void)drivers::readXaFramesOnly(path, fuzz::limits());
   } catch (const InputError&) {
   }
   return 0;

@@ -35,6 +35,22 @@ TEST(Cli, BadUsageExitsWithTwo) {
   EXPECT_NE(no_source.output.find("--sim"), std::string::npos);
 }
 
+// [limits] binds to the readers: a volume above limits.max_volume_mib is refused
+// before loading, exit 2, naming the file, the size field and the key.
+TEST(Cli, AVolumeAboveTheConfiguredMemoryLimitIsRefused) {
+  const std::string volume = std::string(CARMD_SHARED_DATA) + "/mra-aorta/aorta.mha";
+  if (!fs::exists(volume)) GTEST_SKIP() << volume << " not present";
+  const fs::path dir = freshDir("cli-limits");
+  fs::create_directories(dir);
+  const auto r = runCarmd("render --volume " + volume + " --out " + (dir / "x.png").string() +
+                          " --set limits.max_volume_mib=2");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find(volume + ": DimSize: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("limits.max_volume_mib = 2"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir / "x.png"));
+  fs::remove_all(dir);
+}
+
 TEST(Cli, DefaultConfigPrintsAndValidates) {
   const auto printed = runCarmd("config");
   ASSERT_EQ(printed.exit_code, 0);

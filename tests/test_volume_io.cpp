@@ -277,6 +277,9 @@ TEST_F(VolumeIo, MetaImageBadInput) {
       {{{"ElementSpacing", "1 one 1"}}, kTwelveFloats, "ElementSpacing", "not a number"},
       {{{"DimSize", "5000 2 2"}}, kTwelveFloats, "DimSize", "outside [2, 4096]"},
       {{{"DimSize", "4096 4096 100"}}, kTwelveFloats, "DimSize", "more than the 1.1e9"},
+      // 1.08e9 voxels (within the count) as floats are 4120 MiB, above the default
+      // limits.max_volume_mib: refused from the header, before 4 GiB are allocated.
+      {{{"DimSize", "1024 1024 1030"}}, kTwelveFloats, "DimSize", "4120 MiB, more than limits.max_volume_mib = 4096"},
       {{{"DimSize", "1 12 1"}}, kTwelveFloats, "DimSize", "outside [2, 4096]"},
       {{{"DimSize", "3 -2 2"}}, kTwelveFloats, "DimSize", "outside [2, 4096]"},
       {{{"DimSize", "3 2 2.5"}}, kTwelveFloats, "DimSize", "not an integer"},
@@ -301,6 +304,25 @@ TEST_F(VolumeIo, MetaImageBadInput) {
     writeFile(file, metaHeader(c.changes) + c.payload);
     expectVolumeError(file, c.field, c.detail);
   }
+}
+
+// The configured limit (limits.max_volume_mib), every format through the same check.
+TEST(VolumeIoReal, AVolumeAboveTheMemoryLimitIsRefusedNamingTheLimit) {
+  const std::string file = std::string(CARMD_SHARED_DATA) + "/mra-aorta/aorta.mha";
+  if (!fs::exists(file)) GTEST_SKIP() << file << " not present";
+  InputLimits limits;
+  limits.max_volume_mib = 7;  // the aorta is 157 x 393 x 34 floats: 8 MiB
+  try {
+    readVolume(file, limits);
+    FAIL() << "read although above the limit";
+  } catch (const VolumeError& e) {
+    EXPECT_EQ(e.field(), "DimSize") << e.what();
+    EXPECT_NE(std::string(e.what()).find("157 x 393 x 34 voxels take 8 MiB, more than limits.max_volume_mib = 7"),
+              std::string::npos)
+        << e.what();
+  }
+  limits.max_volume_mib = 9;
+  EXPECT_EQ(readVolume(file, limits).dims, Vector3i(157, 393, 34));
 }
 
 TEST_F(VolumeIo, MissingFileAndUnknownExtension) {

@@ -30,10 +30,11 @@ std::string phantom(const std::string& name) { return shared("xa-phantom/" + nam
 #define SKIP_UNLESS_PRESENT(file) \
   if (!fs::exists(file)) GTEST_SKIP() << (file) << " not present"
 
-// The XaError message of `read(path)`, or "" if it did not throw.
-std::string errorOf(const std::function<XaRun(const std::string&)>& read, const std::string& path) {
+// The XaError message of `read(path, limits)`, or "" if it did not throw.
+std::string errorOf(XaRun (*read)(const std::string&, const InputLimits&), const std::string& path,
+                    const InputLimits& limits = {}) {
   try {
-    read(path);
+    read(path, limits);
   } catch (const XaError& e) {
     return e.what();
   }
@@ -349,6 +350,27 @@ TEST(XaBiplane, APairIsLinedUpByItsAcquisitionTimes) {
   const RunPairing unknown = pairRuns(a, no_time);
   EXPECT_EQ(unknown.b_after_a_ns, 0);
   EXPECT_NE(unknown.how.find(untimed + " has no acquisition time"), std::string::npos) << unknown.how;
+}
+
+// limits.max_run_mib: a run whose decoded frames would exceed it is refused from
+// its header (NumberOfFrames x Columns x Rows), naming the file and the limit.
+TEST(XaBadInput, ARunAboveTheMemoryLimitIsRefusedBeforeDecoding) {
+  const std::string file = phantom("IM1");
+  SKIP_UNLESS_PRESENT(file);
+  const XaRun run = readXaRun(file);
+  const double mib = static_cast<double>(run.frames.size()) * run.detector.width * run.detector.height * 2 / 1048576.0;
+  InputLimits limits;
+  limits.max_run_mib = std::floor(mib) - 1;
+  for (auto* read : {&readXaRun, &readXaFramesOnly}) {
+    const std::string error = errorOf(read, file, limits);
+    EXPECT_EQ(error.rfind(file + ": ", 0), 0u) << error;
+    EXPECT_NE(error.find("(NumberOfFrames, Columns, Rows)"), std::string::npos) << error;
+    EXPECT_NE(error.find("more than limits.max_run_mib = " + std::to_string(static_cast<long long>(limits.max_run_mib))),
+              std::string::npos)
+        << error;
+  }
+  limits.max_run_mib = std::ceil(mib) + 1;
+  EXPECT_EQ(readXaRun(file, limits).frames.size(), run.frames.size());
 }
 
 TEST(XaBadInput, MissingFileNamesThePath) {
