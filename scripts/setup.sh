@@ -35,6 +35,9 @@ packages=(
   # tests and benchmarks; the web page's test drives Debian's chromium (never a
   # downloaded browser) and openssl makes the HTTPS test's certificate
   libgtest-dev libgmock-dev chromium openssl
+  # the fuzz targets (fuzz/, scripts/fuzz.sh): clang with libFuzzer; llvm for the
+  # symbolizer that names the frames of a sanitizer report
+  clang-14 libfuzzer-14-dev llvm-14
   # hardware-in-the-loop VM (tests/vm/): qemu boots Debian's own kernel (fetched
   # with apt-get download, unpacked with dpkg -x, never installed here) from a
   # busybox initramfs; kmod's depmod/modprobe resolve its modules; cpio packs it;

@@ -5,3 +5,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 bash scripts/build.sh
 ctest --test-dir build --output-on-failure -j "$(nproc)" "$@"
+# A short pass of every fuzz target (docs/fuzzing.md): fails on any crash.
+[ "${CARMD_FUZZ_SECONDS:-10}" = 0 ] || bash scripts/fuzz.sh "${CARMD_FUZZ_SECONDS:-10}"
