@@ -15,6 +15,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <cstring>
@@ -69,6 +70,35 @@ bool datagramArrives(std::uint16_t port, std::chrono::seconds limit) {
   }
   close(fd);
   return got;
+}
+
+// Whether datagrams from `senders` different senders (source ports) arrive on
+// 127.0.0.1:`port` within `limit`: every sender of a test is up before the daemon binds.
+// The socket is closed again before the daemon binds the port.
+bool datagramsFromSendersArrive(std::uint16_t port, std::size_t senders, std::chrono::seconds limit) {
+  const int fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) return false;
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(port);
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  std::vector<std::uint16_t> seen;
+  if (bind(fd, reinterpret_cast<const sockaddr*>(&a), sizeof a) == 0) {
+    const auto end = std::chrono::steady_clock::now() + limit;
+    while (seen.size() < senders) {
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(end - std::chrono::steady_clock::now());
+      if (left.count() <= 0) break;
+      pollfd p{fd, POLLIN, 0};
+      if (poll(&p, 1, static_cast<int>(left.count())) != 1) break;
+      char buf[2048];
+      sockaddr_in from{};
+      socklen_t from_len = sizeof from;
+      if (recvfrom(fd, buf, sizeof buf, 0, reinterpret_cast<sockaddr*>(&from), &from_len) < 0) continue;
+      if (std::find(seen.begin(), seen.end(), from.sin_port) == seen.end()) seen.push_back(from.sin_port);
+    }
+  }
+  close(fd);
+  return seen.size() >= senders;
 }
 
 // Whether a V4L2 node whose card is `card` offers a capture format within `limit`
@@ -135,7 +165,7 @@ TEST(HilDaemon, RunCapturesVividWithAngulationOverUdp) {
   CARMD_REQUIRE_GUEST();
   bringLoopbackUp();
   const fs::path dir = freshDir("hil-run");
-  Background carm("sim angulation --udp 127.0.0.1:5011 --rate 50 --seconds 60", "angulation");
+  Background carm("sim angulation --udp 127.0.0.1:5011 --rate 50 --seconds 900", "angulation");
   ASSERT_TRUE(datagramArrives(5011, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();
   const auto r = runCarmd("run --model " + kData + "/xa-phantom/centerlines.vtk --frames 15 --record " + dir.string() +
                           " --set 'input.v4l2.device=\"vivid\"' --set 'input.v4l2.formats=[\"GREY\",\"YUYV\"]'"
@@ -183,9 +213,12 @@ TEST(HilDaemon, AngulationBeyondLoopbackTakesOnlyAuthenticatedFrames) {
   EXPECT_NE(refused.output.find("input.udp"), std::string::npos) << refused.output;
   EXPECT_NE(refused.output.find("key_file"), std::string::npos) << refused.output;
 
-  Background carm("sim angulation --udp 127.0.0.1:5013 --rate 50 --seconds 60 --key-file " + key, "angulation-auth");
-  Background intruder("sim angulation --udp 127.0.0.1:5013 --rate 20 --seconds 60", "angulation-plain");
-  ASSERT_TRUE(datagramArrives(5013, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();
+  Background carm("sim angulation --udp 127.0.0.1:5013 --rate 50 --seconds 900 --key-file " + key, "angulation-auth");
+  Background intruder("sim angulation --udp 127.0.0.1:5013 --rate 20 --seconds 900", "angulation-plain");
+  // Both senders are up (the plain one too: else "unauthenticated" depends on which
+  // of the two processes happened to start first under emulation).
+  ASSERT_TRUE(datagramsFromSendersArrive(5013, 2, std::chrono::seconds(120)))
+      << "the senders are not both sending: " << carm.log() << "\n" << intruder.log();
   const auto r = runCarmd(capture + " --set 'input.udp.allow=\"127.0.0.1\"' --set 'input.udp.key_file=\"" + key + "\"'");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const auto s = readJson(dir / "rec" / "summary.json");
@@ -204,17 +237,25 @@ TEST(HilDaemon, ReplayIntoV4l2LoopbackIsCapturedByRun) {
   const fs::path dir = freshDir("hil-bench");
   fs::create_directories(dir);
   const std::string d = kData + "/xa-phantom/";
-  // Two views the global search registers (IM2 + IM8, measured 0.56 / 0.49 mm).
-  const auto reg = runCarmd("--log-level warn register --json --model " + d + "centerlines.vtk --dicom " + d + "IM2.dcm " +
-                            d + "IM8.dcm");
-  ASSERT_EQ(reg.exit_code, 0) << reg.output;
-  std::ofstream(dir / "pose.json") << reg.output;
+  // The start pose of the replay: what `carmd --log-level warn register --json --model
+  // centerlines.vtk --dicom IM2.dcm IM8.dcm` gives (global search, status ok, 0.83 px),
+  // computed once natively. Registering here instead cost ~2 of this test's ~3 minutes
+  // under TCG (a CPU-bound search, no device in it), which a loaded host pushed past the
+  // test's 300 s limit; the registration has its own tests (label unit).
+  std::ofstream(dir / "pose.json")
+      << R"({"pose": [[-0.0026898723822392813, 0.041572367115560414, -0.999131874618649, -551.5847315526678],
+                      [0.0633254542246844, 0.9971372204514547, 0.04131888717747362, -87.24764935856453],
+                      [0.9979893042682394, -0.06315933725710295, -0.0053147609013834895, -92.6483172294422],
+                      [0.0, 0.0, 0.0, 1.0]],
+           "table_reference": {"lateral_mm": 9.2, "longitudinal_mm": 503.9, "vertical_mm": 84.0}})";
 
-  // The replay loops the 14-frame run at its recorded 15 fps into the loopback.
+  // The replay loops the 14-frame run at its recorded 15 fps into the loopback until this
+  // test stops it (--frames: only a safety limit, 15 min): it must outlast however long
+  // `carmd run` takes to start under emulation on a loaded host.
   Background replay("replay " + d + "IM1.dcm --model " + d + "centerlines.vtk --pose " + (dir / "pose.json").string() +
-                    " --frames 600 --set 'output.v4l2.device=\"carmd-loopback\"' --set 'output.v4l2.format=\"GREY\"'",
+                    " --frames 13500 --set 'output.v4l2.device=\"carmd-loopback\"' --set 'output.v4l2.format=\"GREY\"'",
                     "replay");
-  Background carm("sim angulation --udp 127.0.0.1:5012 --rate 50 --seconds 60", "angulation");
+  Background carm("sim angulation --udp 127.0.0.1:5012 --rate 50 --seconds 900", "angulation");
   // The loopback has a format once the writer wrote its first frame.
   ASSERT_TRUE(captureFormatOffered("carmd-loopback", std::chrono::seconds(120))) << replay.log();
   ASSERT_TRUE(datagramArrives(5012, std::chrono::seconds(60))) << "the sender is not sending: " << carm.log();

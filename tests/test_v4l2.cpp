@@ -338,6 +338,12 @@ struct Collector {
     std::lock_guard lock(mutex);
     return std::move(frames);
   }
+  // What `f` says of the newest frame (an int, for waits on content), or -1 before any.
+  template <class F>
+  int newest(F f) {
+    std::lock_guard lock(mutex);
+    return frames.empty() ? -1 : f(frames.back());
+  }
   std::mutex mutex;
   std::vector<Frame> frames;
   SourceThread<Frame> thread;  // last: stops (joins) before the frames go
@@ -662,13 +668,19 @@ TEST_F(Hil, LoopbackCarriesOutputFramesBackToCapture) {
   EXPECT_EQ(source.format().height, h);
   Collector collector(source);
 
+  // The pattern index of the newest captured frame (-1: none yet or off the pattern).
+  const auto newest_k = [&] { return collector.newest([](const Frame& f) { return patternIndex(f.image); }); };
   const auto t0 = Clock::now();
   for (int k = 1; k <= n; ++k) {
     EXPECT_TRUE(sink.submit(patternFrame(k, w, h)));
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // 20 fps
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // 20 fps at most
+    // ... and never more than a few frames ahead of the reader: under emulation on a
+    // loaded host the capture thread can stall for longer than the loopback's 8 buffers
+    // last at 20 fps, and what it then skips is the host's speed, not the driver's.
+    waitFor([&] { return newest_k() >= k - 3; }, std::chrono::seconds(10));
   }
-  waitFor([&] { return sink.counters().written >= static_cast<std::uint64_t>(n + 1); }, std::chrono::seconds(5));
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  // The last frame written arrives (waited for, not given a fixed time).
+  waitFor([&] { return newest_k() >= n; }, std::chrono::seconds(20));
   collector.thread.stop();
   const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
   const auto frames = collector.take();

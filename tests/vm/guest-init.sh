@@ -54,16 +54,22 @@ if grep -q 'carmd.systemd=1' /proc/cmdline; then
   chroot /newroot /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin DEBIAN_FRONTEND=noninteractive \
     dpkg -i /opt/carmd-check/carmd.deb > /dev/console 2>&1 || { echo "carmd-hil: dpkg -i failed"; finish 126; }
   # The suite's site drop-in for this machine: the simulator as the devices, a
-  # smaller world, the recording kept, and longer start and stop limits: TCG
-  # emulates the CPU, tens of times slower (a stop that takes 0.3 s natively took
-  # 18-25 s here, the summary written within the first second).
+  # smaller world, the recording kept, and longer start, stop and watchdog limits:
+  # TCG emulates the CPU, tens of times slower (a stop that takes 0.3 s natively took
+  # 18-42 s here, the summary written within the first second). The watchdog: the
+  # frame loop pings at most every WatchdogSec/2, so one turn longer than half the
+  # limit can miss it; here a turn (composite + 3D layer on llvmpipe) takes ~1 s and
+  # frame latency reached p99 3.4 s on a loaded 2-core host: with the unit's 5 s a slow
+  # turn got carmd killed before the check's own hang. 30 s still tells a hung
+  # (SIGSTOPped) process from a slow one; the check waits on NRestarts, not on time.
   mkdir -p /newroot/etc/systemd/system/carmd.service.d
   cat > /newroot/etc/systemd/system/carmd.service.d/vm.conf <<'UNIT'
 [Service]
 ExecStart=
 ExecStart=/usr/bin/carmd run --sim --config /etc/carmd/carmd.toml --set sim.volume_dim=128 --record /var/lib/carmd/rec --overwrite
 TimeoutStartSec=600s
-TimeoutStopSec=120s
+TimeoutStopSec=300s
+WatchdogSec=30s
 UNIT
   cat > /newroot/etc/systemd/system/carmd-check.service <<'UNIT'
 [Unit]
