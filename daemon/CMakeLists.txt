@@ -45,9 +45,10 @@ target_include_directories(carmd_daemon SYSTEM PRIVATE ${OpenIGTLink_INCLUDE_DIR
 target_link_directories(carmd_daemon PUBLIC ${OpenIGTLink_LIBRARY_DIRS})
 target_compile_definitions(carmd_daemon PRIVATE CARMD_VERSION="${PROJECT_VERSION}")
 
-# The binary also carries the `carmd bench` subcommands (bench/, built after daemon/).
+# The binary also carries the `carmd bench` subcommands (bench/, built after daemon/)
+# and `carmd soak` (soak/).
 add_executable(carmd main.cpp)
-target_link_libraries(carmd PRIVATE carmd_daemon carmd_bench CLI11::CLI11)
+target_link_libraries(carmd PRIVATE carmd_daemon carmd_bench carmd_soak CLI11::CLI11)
 
 install(TARGETS carmd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # The embedded default, as a file to start a site's --config from.

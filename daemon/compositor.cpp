@@ -1,6 +1,9 @@
 #include "daemon/compositor.hpp"
 
 #include <Eigen/LU>
+#include <cmath>
+
+#include <fmt/format.h>
 
 namespace carmd {
 
@@ -151,6 +154,49 @@ DrawSettings Compositor::drawSettings() const {
   return s;
 }
 
+std::string Compositor::registrationDoubt(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                                          const TrackedRegistration& registration) {
+  const bool tracking = config_.registration.tracking;
+  const RegistrationRecord& shown = registration.shown;
+  // The C-arm's angles cannot change faster than it moves; a change that does, with
+  // no motion reported, is a glitch of the link or the C-arm's sensors.
+  if (angulation && last_sample_ && angulation->t_ns != last_sample_->t_ns && !angulation->value.moving &&
+      !last_sample_->value.moving) {
+    const double dt_s = std::max(1e-3, static_cast<double>(angulation->t_ns - last_sample_->t_ns) / kNsPerS);
+    const double d = std::max(std::abs(angulation->value.primary_deg - last_sample_->value.primary_deg),
+                              std::abs(angulation->value.secondary_deg - last_sample_->value.secondary_deg));
+    if (d > 0.5 && d / dt_s > config_.carm.max_speed_deg_s) {
+      lost_t_ns_ = angulation->t_ns;
+      lost_ = fmt::format("angulation jumped {:.1f} deg in {:.0f} ms without motion", d, dt_s * 1e3);
+    }
+  }
+  if (angulation) last_sample_ = angulation;
+  // Tracking gave its pose up (the image kept disagreeing): the machine pose it fell
+  // back to is no more trusted than the geometry that made the fits fail.
+  if (tracking && lost_t_ns_ < 0 && shown.status == RegistrationStatus::Machine && !shown.reason.empty()) {
+    lost_t_ns_ = frame.t_capture_ns;
+    lost_ = shown.reason;
+  }
+  if (lost_t_ns_ >= 0) {
+    // Trusted again once two agreeing fits on frames after it confirm the geometry
+    // (without tracking: after a second, the time a C-arm's reading takes to settle).
+    const bool regained = tracking ? shown.status != RegistrationStatus::Machine && shown.t_frame_ns >= lost_t_ns_ &&
+                                         registration.confirmed
+                                   : frame.t_capture_ns - lost_t_ns_ > kNsPerS;
+    if (!regained) return lost_ + (tracking ? ": not live until registration confirms" : ": not live for 1 s");
+    lost_t_ns_ = -1;
+  }
+  // A refined pose the image no longer supports: the newest attempts failed and the
+  // pose drawn has not been confirmed for a while.
+  if (registration.last_attempt.status == RegistrationStatus::Failed && shown.status != RegistrationStatus::Machine) {
+    const double unconfirmed_ms = static_cast<double>(frame.t_capture_ns - shown.t_frame_ns) / kNsPerMs;
+    if (unconfirmed_ms > config_.registration.unconfirmed_after_ms)
+      return fmt::format("registration unconfirmed for {:.0f} ms ({})", unconfirmed_ms,
+                         registration.last_attempt.reason);
+  }
+  return {};
+}
+
 OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
                                 const Geometry& geometry, const TrackedRegistration& registration) {
   OutputFrame out;
@@ -171,6 +217,12 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
     r.reason = "overlay switched off";
   }
   r.registration = registration;
+  // Every frame with an angulation is watched for jumps, live or not.
+  if (std::string doubt = registrationDoubt(frame, angulation, registration);
+      !doubt.empty() && r.state == OverlayState::Live) {
+    r.state = OverlayState::Stale;
+    r.reason = std::move(doubt);
+  }
   r.soi_model_mm = soi_;
   r.soi_mm = transformPoint(r.registration.shown.pose, soi_);
   if (geometry.view) r.mirror = mirror_.frame(*geometry.view, r.soi_mm);

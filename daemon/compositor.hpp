@@ -85,6 +85,12 @@ class Compositor {
                          const std::optional<MirrorFrame>& mirror);
   OverlayAnnotations drawAnnotations(cv::Mat& bgr, const FrameRecord& record, const LayerOutcome& layer) const;
   DrawSettings drawSettings() const;
+  // Why a frame whose geometry is live must not be shown live for its registration
+  // ("": it may): an angulation that jumped (a glitch, not a move), or tracking that
+  // gave its pose up, until two agreeing fits after it confirm the geometry; or a
+  // refined pose the newest attempts keep failing to confirm.
+  std::string registrationDoubt(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+                                const TrackedRegistration& registration);
 
   const Config& config_;
   Detector detector_;
@@ -95,6 +101,9 @@ class Compositor {
   LayerRenderer* renderer_;
   bool wait_for_layer_;
   std::string plane_;
+  std::optional<Timed<Angulation>> last_sample_;  // the angulation of the previous frame
+  TimeNs lost_t_ns_ = -1;  // since when the geometry is not trusted (-1: it is)
+  std::string lost_;       // why: an unannounced angulation jump, the tracker giving its pose up
 };
 
 }  // namespace carmd

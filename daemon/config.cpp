@@ -28,6 +28,7 @@ OptionList describe(Config& c) {
   v.section("carm").fields(c.angulation, c.carm);
   v.section("carm.move", "optional simulated C-arm motion (the overlay is stale while moving)").fields(c.move);
   v.section("sim").fields(c.sim);
+  v.section("sim.devices", "faults and the C-arm link of a simulated run (what `carmd soak` sets)").fields(c.sim_devices);
   v.section("mirror").fields(c.mirror_look, c.mirror, c.mirror_script);
   v.section("overlay").fields(c.overlay);
   c.mirror.visitOverlayFields(v);
@@ -58,6 +59,7 @@ OptionList describe(Config& c) {
   v.section("render").field("egl_device", c.egl_device,
                             "EGL device index; -1: CARMD_EGL_DEVICE, else the first that works", Range{-1, 64});
   v.section("http", "the status and control API and its web page (docs/http-api.md)").fields(c.http);
+  v.section("record", "what `--record DIR` writes").fields(c.record);
   v.section("pacs", "sending finished recordings to the PACS (docs/pacs.md)").fields(c.pacs);
   v.section("igtl", "the OpenIGTLink server for navigation workstations (docs/openigtlink.md)").fields(c.igtl);
   v.section("limits", "memory one input may take once read; larger ones are refused before loading").fields(c.limits);

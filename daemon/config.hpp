@@ -19,6 +19,7 @@
 #include "core/options.hpp"
 #include "daemon/http_options.hpp"
 #include "daemon/pacs_options.hpp"
+#include "daemon/record_options.hpp"
 #include "daemon/igtl_options.hpp"
 #include "drivers/angulation_link.hpp"
 #include "drivers/v4l2_capture.hpp"
@@ -27,6 +28,7 @@
 #include "render/cpu_overlay.hpp"
 #include "render/display_sink.hpp"
 #include "render/raycast_scene.hpp"
+#include "sim/faults.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
 
@@ -58,6 +60,7 @@ struct RunSettings {
 struct CarmSettings {
   double stale_after_ms = 200.0;
   double update_hz = 50.0;
+  double max_speed_deg_s = 60.0;
 
   TimeNs staleAfterNs() const { return static_cast<TimeNs>(stale_after_ms * kNsPerMs); }
 
@@ -66,6 +69,10 @@ struct CarmSettings {
     v.field("stale_after_ms", stale_after_ms,
             "older angulation at a frame's capture time: overlay is stale, not live", Range{1, 60000});
     v.field("update_hz", update_hz, "rate of the (simulated) C-arm interface", Range{1, 1000});
+    v.field("max_speed_deg_s", max_speed_deg_s,
+            "angles that change faster than this without the C-arm saying it moves are a glitch: the overlay is "
+            "not live until a registration on a frame after the jump confirms the new geometry",
+            Range{1, 1000});
   }
 };
 
@@ -121,6 +128,8 @@ std::string_view toString(DisplayOutput d);  // "none", "window", "kms" (the con
 // [registration], besides the tracker's.
 struct RegistrationSettings {
   bool tracking = true;  // refine per frame on a worker thread
+  // A refined pose the newest attempts fail to confirm for this long is doubtful.
+  double unconfirmed_after_ms = 250.0;
   // Simulator only: how far the stored (machine) model pose is from the truth,
   // a rotation about the model centroid and a shift, so tracking has work to do.
   double sim_error_deg = 0.0;
@@ -129,6 +138,9 @@ struct RegistrationSettings {
   template <class V>
   void visitFields(V& v) {
     v.field("tracking", tracking, "refine the model pose on every contrast-filled frame (worker thread)");
+    v.field("unconfirmed_after_ms", unconfirmed_after_ms,
+            "a refined pose that the newest attempts have failed to confirm for this long is doubtful: not live",
+            Range{0, 60000});
     v.field("sim_error_deg", sim_error_deg,
             "simulator only: stored model pose rotated from the truth (about the model centroid)", Range{0, 45});
     v.field("sim_error_mm", std::array{&sim_error_mm[0], &sim_error_mm[1], &sim_error_mm[2]},
@@ -171,6 +183,7 @@ struct Config {
   Angulation angulation = daemonDefaults<Angulation>([](auto& a) { a.primary_deg = 30.0, a.secondary_deg = 15.0; });
   CarmSettings carm;
   sim::CarmMove move;
+  sim::SimDeviceSettings sim_devices;
   sim::ScenarioParams sim;  // fluoro.bits is the detector's bits; fluoro.seed follows the seed
   MirrorState mirror = daemonDefaults<MirrorState>([](auto& m) { m.distance_mm = 35.0, m.half_size_mm = 16.0; });
   MirrorSpec mirror_look;  // shape and rim; enabled and pose follow the controller
@@ -202,6 +215,7 @@ struct Config {
   drivers::UdpAngulationConfig udp_b = daemonDefaults<drivers::UdpAngulationConfig>([](auto& o) { o.port = 5006; });
   drivers::V4l2OutputOptions v4l2_output_b;
   HttpOptions http;
+  RecordOptions record;
   PacsOptions pacs;
   IgtlOptions igtl;
   InputLimits limits;  // memory one volume or XA run may take

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <csignal>
 #include <cstdlib>
+#include <filesystem>
 #include <iostream>
 #include <string>
 #include <vector>
@@ -14,6 +15,7 @@
 #include "bench/bench_frame_path.hpp"
 #include "bench/bench_register.hpp"
 #include "bench/bench_render.hpp"
+#include "soak/soak.hpp"
 #include "core/error.hpp"
 #include "daemon/commands.hpp"
 #include "daemon/journal.hpp"
@@ -123,6 +125,23 @@ int main(int argc, char** argv) {
                             "Shared real data (xa-phantom/); default $CARMD_SHARED_DATA or ../shared/data");
   bench_reg_cmd->add_option("--cases-out", bench_reg.cases_out,
                             "Write every simulated case (start, result, status, reason, fit figures) as JSON lines");
+
+  // carmd soak
+  soak::SoakOptions soak_options;
+  bool soak_json = false;
+  auto* soak_cmd = app.add_subcommand(
+      "soak", "The simulated pipeline at 30 fps under a seeded fault schedule, supervised: recovery, memory, files, "
+              "frames live on stale geometry (JSON report; exit 1 if a limit is broken)");
+  soak_cmd->add_option("--minutes", soak_options.minutes, "How long (the faults start after a 20 s warm-up)")
+      ->check(CLI::Range(0.5, 1440.0));
+  soak_cmd->add_option("--seed", soak_options.seed, "The fault schedule's and the simulator's seed");
+  soak_cmd->add_flag("--json", soak_json, "The JSON report only (default: a summary line, then the JSON)");
+  soak_cmd->add_option("--dir", soak_options.work_dir, "Work here and keep it (default: a temporary directory)");
+  soak_cmd->add_option("--max-recovery-ms", soak_options.max_recovery_ms,
+                       "The recovery limit judged (the issue's: 1000; a loaded CI machine: the quiet gap, 3000)")
+      ->check(CLI::Range(1.0, 60000.0));
+  soak_cmd->add_flag("--keep", soak_options.keep, "Keep the temporary directory (recordings, logs, the schedule)");
+  addSetOption(soak_cmd, soak_options.sets);
 
   // carmd devices
   bool devices_json = false;
@@ -267,6 +286,18 @@ int main(int argc, char** argv) {
       if (!bench_reg_json) std::cout << benchRegisterTable(report) << "\n";
       std::cout << report.dump(2) << "\n";
       return 0;
+    }
+    if (*soak_cmd) {
+      soak_options.carmd = std::filesystem::read_symlink("/proc/self/exe").string();
+      const nlohmann::json report = soak::runSoak(soak_options);
+      if (!soak_json)
+        std::cout << fmt::format("soak: {} after {:.1f} min, {} faults, {} crashes, worst recovery {:.0f} ms{}\n",
+                                 report["pass"].get<bool>() ? "PASS" : "FAIL", soak_options.minutes,
+                                 report["faults"]["faults"].get<std::size_t>(), report["crashes"].get<std::size_t>(),
+                                 report["faults"]["recovery_ms_max"].get<double>(),
+                                 report["failed"].empty() ? "" : " (" + report["failed"].dump() + ")");
+      std::cout << report.dump(2) << "\n";
+      return report["pass"].get<bool>() ? 0 : 1;
     }
     if (*devices_cmd) return commandDevices(devices_json);
     if (*render_cmd) return commandRender(render);

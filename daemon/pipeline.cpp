@@ -87,6 +87,7 @@ nlohmann::json trackerSummary(const RegistrationTracker& tracker) {
   const TrackedRegistration last = tracker.latest();
   return {{"submitted", ts.submitted}, {"superseded", ts.superseded}, {"skipped", ts.skipped},
           {"refined", ts.refined},     {"accepted", ts.accepted},     {"failed", ts.failed},
+          {"fall_backs", ts.fall_backs},
           {"last_status", toString(last.last_attempt.status)},
           {"last_reason", last.last_attempt.reason}, {"last_views", last.views}};
 }
@@ -182,7 +183,22 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
 
   // Created last, once everything that can fail at start-up has started.
   std::unique_ptr<Recorder> recorder;
-  if (options.record_dir) recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite);
+  if (options.record_dir) {
+    recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite, config.record);
+    const Recorder* r = recorder.get();
+    p.devices.push_back({"recording", [r] { return r->status(); }, [r] {
+                           const RecordCounters c = r->counters();
+                           return nlohmann::json{{"recorded", c.recorded}, {"unrecorded", c.unrecorded},
+                                                 {"pngs", c.pngs}, {"png_failures", c.png_failures}};
+                         }});
+  }
+  // The recorder's report goes before the recorder does (the pipeline outlives this run).
+  struct DropRecordingReport {
+    std::vector<DeviceReport>& devices;
+    ~DropRecordingReport() {
+      std::erase_if(devices, [](const DeviceReport& d) { return d.role == "recording"; });
+    }
+  } drop_recording_report{p.devices};
   std::uint64_t paired = 0;
   Eigen::Matrix4d shown_pose = p.world.machine_pose;  // model -> patient, as last drawn
   const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);

@@ -1,8 +1,12 @@
 #include "daemon/recorder.hpp"
 
+#include <fcntl.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
+#include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
 namespace carmd {
@@ -23,8 +27,11 @@ void Recorder::checkTarget(const std::filesystem::path& dir, bool overwrite) {
     throw RecorderRefused(dir.string() + ": cannot be created (" + probe.string() + " is not a writable directory)");
 }
 
-Recorder::Recorder(std::filesystem::path dir, bool overwrite)
-    : dir_(std::move(dir)), worker_({.queue = WorkerQueue::BoundedFifo, .capacity = kMaxQueued}) {
+Recorder::Recorder(std::filesystem::path dir, bool overwrite, RecordOptions options)
+    : dir_(std::move(dir)),
+      options_(options),
+      cell_("recording " + dir_.string()),
+      worker_({.queue = WorkerQueue::BoundedFifo, .capacity = kMaxQueued}) {
   checkTarget(dir_, overwrite);
   std::error_code ec;
   if (overwrite) {
@@ -34,8 +41,10 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite)
   }
   std::filesystem::create_directories(dir_ / "frames", ec);
   if (ec) throw RecorderRefused(dir_.string() + ": cannot create: " + ec.message());
-  jsonl_.open(dir_ / "frames.jsonl", std::ios::trunc);
-  if (!jsonl_) throw RecorderError((dir_ / "frames.jsonl").string() + ": cannot open for writing");
+  const auto jsonl = dir_ / "frames.jsonl";
+  jsonl_fd_ = ::open(jsonl.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_APPEND | O_CLOEXEC, 0644);
+  if (jsonl_fd_ < 0) throw RecorderError(jsonl.string() + ": cannot open for writing: " + std::strerror(errno));
+  cell_.opened();
   worker_.start({.handle = [this](Item& item, std::uint64_t version) -> std::optional<std::monostate> {
     encode(item, version - 1);  // versions count from 1, the files from 0
     return std::monostate{};
@@ -43,49 +52,106 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite)
 }
 
 // Whatever is queued is still written.
-Recorder::~Recorder() { worker_.stop(/*finish_queued=*/true); }
-
-std::string Recorder::error() const {
-  std::lock_guard lock(mutex_);
-  return error_;
+Recorder::~Recorder() {
+  worker_.stop(/*finish_queued=*/true);
+  if (jsonl_fd_ >= 0) ::close(jsonl_fd_);
 }
 
 void Recorder::write(cv::Mat bgr, FrameRecord record) {
-  if (std::string e = error(); !e.empty()) throw RecorderError(e);
   worker_.submit({std::move(bgr), std::move(record)});  // waits while kMaxQueued are queued
 }
 
-void Recorder::encode(Item& item, std::uint64_t index) {
-  char name[32];
-  std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(index));
-  const auto png = dir_ / "frames" / name;
-  item.record.png = std::string("frames/") + name;
-  const bool ok = cv::imwrite(png.string(), item.bgr);
-  if (ok) {
-    jsonl_ << toJson(item.record).dump() << '\n';
-    jsonl_.flush();  // a crash or SIGKILL still leaves every completed line
+bool Recorder::appendLine(const std::string& line) {
+  std::size_t done = 0;
+  while (done < line.size()) {
+    const ssize_t n = ::write(jsonl_fd_, line.data() + done, line.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int e = n < 0 ? errno : ENOSPC;
+      // A crash or SIGKILL still leaves only whole lines: cut what this one left.
+      if (done > 0) [[maybe_unused]] const int cut = ::ftruncate(jsonl_fd_, static_cast<off_t>(jsonl_bytes_));
+      errno = e;
+      return false;
+    }
+    done += static_cast<std::size_t>(n);
   }
-  std::lock_guard lock(mutex_);
-  if (!ok || !jsonl_) error_ = png.string() + ": write failed";
-  if (ok) ++written_;
+  jsonl_bytes_ += line.size();
+  return true;
 }
 
-void Recorder::finish(const nlohmann::json& summary) {
+void Recorder::encode(Item& item, std::uint64_t index) {
+  bool png_ok = true;
+  std::string failure;
+  if (index % static_cast<std::uint64_t>(options_.png_every) == 0) {
+    char name[32];
+    std::snprintf(name, sizeof name, "%06llu.png", static_cast<unsigned long long>(index));
+    const auto png = dir_ / "frames" / name;
+    bool ok = false;
+    try {
+      ok = cv::imwrite(png.string(), item.bgr);
+    } catch (const cv::Exception& e) {
+      failure = e.what();
+    }
+    if (ok) {
+      item.record.png = std::string("frames/") + name;
+    } else {
+      png_ok = false;
+      if (failure.empty()) failure = png.string() + ": write failed";
+      std::error_code ec;
+      std::filesystem::remove(png, ec);  // no half-written PNG stays behind
+    }
+  }
+  const bool line_ok = appendLine(toJson(item.record).dump() + '\n');
+  if (!line_ok) failure = (dir_ / "frames.jsonl").string() + ": write failed: " + std::strerror(errno);
+  {
+    std::lock_guard lock(mutex_);
+    (line_ok ? counters_.recorded : counters_.unrecorded)++;
+    if (item.record.png.size()) ++counters_.pngs;
+    if (!png_ok) ++counters_.png_failures;
+  }
+  // While Lost every frame tries again: the first that fits is the recovery.
+  if (line_ok && png_ok) {
+    if (cell_.state() != DeviceState::Running) cell_.set(DeviceState::Running);
+  } else if (cell_.state() != DeviceState::Lost) {
+    cell_.set(DeviceState::Lost, failure);
+  }
+}
+
+void Recorder::finish(nlohmann::json summary) {
   worker_.stop(/*finish_queued=*/true);
-  jsonl_.close();
+  if (jsonl_fd_ >= 0) {
+    ::fsync(jsonl_fd_);
+    ::close(jsonl_fd_);
+    jsonl_fd_ = -1;
+  }
+  const RecordCounters c = counters();
+  const DeviceStatus st = status();
+  summary["recording"] = {{"recorded", c.recorded},       {"unrecorded", c.unrecorded},
+                          {"pngs", c.pngs},               {"png_failures", c.png_failures},
+                          {"png_every", options_.png_every}, {"losses", st.losses},
+                          {"last_error", st.last_error}};
   const auto tmp = dir_ / "summary.json.tmp";
   {
     std::ofstream out(tmp, std::ios::trunc);
     out << summary.dump(2) << '\n';
-    if (!out) throw RecorderError(tmp.string() + ": write failed");
+    if (!out) {
+      std::error_code ec;
+      std::filesystem::remove(tmp, ec);
+      throw RecorderError(tmp.string() + ": write failed");
+    }
   }
   std::filesystem::rename(tmp, dir_ / "summary.json");
-  if (std::string e = error(); !e.empty()) throw RecorderError(e);
+  cell_.set(DeviceState::Stopped);
 }
 
 std::uint64_t Recorder::written() const {
   std::lock_guard lock(mutex_);
-  return written_;
+  return counters_.recorded;
+}
+
+RecordCounters Recorder::counters() const {
+  std::lock_guard lock(mutex_);
+  return counters_;
 }
 
 }  // namespace carmd

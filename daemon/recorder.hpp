@@ -2,14 +2,17 @@
 // Writes a run to disk: DIR/frames/NNNNNN.png, DIR/frames.jsonl and, at the end,
 // DIR/summary.json. A writer thread does the encoding so the frame path never
 // waits on the disk; its queue is bounded, and when full the frame path waits
-// rather than lose a recorded frame.
+// rather than lose a recorded frame. A write that fails (the disk full) is a state,
+// not the end of the run: the recording is Lost, the frame is counted as not
+// recorded (its line is never left half-written), and the next frame tries again.
 #include <filesystem>
-#include <fstream>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
 
+#include "core/device_status.hpp"
+#include "daemon/record_options.hpp"
 #include "core/worker.hpp"
 
 #include "daemon/frame_record.hpp"
@@ -29,22 +32,33 @@ class RecorderError : public RuntimeFailure {
   explicit RecorderError(const std::string& what) : RuntimeFailure(what, "record") {}
 };
 
+// What reached the disk. produced = recorded + unrecorded, always.
+struct RecordCounters {
+  std::uint64_t recorded = 0;    // records (lines of frames.jsonl) written
+  std::uint64_t unrecorded = 0;  // frames whose record could not be written
+  std::uint64_t pngs = 0;        // PNGs written
+  std::uint64_t png_failures = 0;  // PNGs that could not be written (their record says png "")
+};
+
 class Recorder {
  public:
   // Throws RecorderRefused for a directory that already holds a recording (unless
   // `overwrite`) or cannot be created. Touches nothing: call it before any work.
   static void checkTarget(const std::filesystem::path& dir, bool overwrite);
   // Checks the target again, then creates it (replacing an old run if `overwrite`).
-  Recorder(std::filesystem::path dir, bool overwrite);
+  Recorder(std::filesystem::path dir, bool overwrite, RecordOptions options = {});
   ~Recorder();
   Recorder(const Recorder&) = delete;
   Recorder& operator=(const Recorder&) = delete;
 
   // Names the frame's PNG in its record, then queues both.
   void write(cv::Mat bgr, FrameRecord record);
-  // Waits for every queued frame, then writes summary.json (atomically).
-  void finish(const nlohmann::json& summary);
-  std::uint64_t written() const;
+  // Waits for every queued frame, then writes summary.json (atomically) with the
+  // recording's counters added as "recording". Throws RecorderError if it cannot.
+  void finish(nlohmann::json summary);
+  std::uint64_t written() const;  // records written
+  RecordCounters counters() const;
+  DeviceStatus status() const { return cell_.snapshot(); }
   const std::filesystem::path& dir() const { return dir_; }
 
  private:
@@ -53,13 +67,15 @@ class Recorder {
     FrameRecord record;
   };
   void encode(Item& item, std::uint64_t index);
-  std::string error() const;
+  bool appendLine(const std::string& line);  // whole, or not at all
 
   std::filesystem::path dir_;
-  std::ofstream jsonl_;  // the worker thread's
+  RecordOptions options_;
+  int jsonl_fd_ = -1;              // the worker thread's (O_APPEND)
+  std::uint64_t jsonl_bytes_ = 0;  // its length after the last whole line
+  DeviceStatusCell cell_;
   mutable std::mutex mutex_;
-  std::uint64_t written_ = 0;
-  std::string error_;
+  RecordCounters counters_;
   Worker<Item> worker_;  // last: stopped (its queue finished) before the rest goes
 };
 

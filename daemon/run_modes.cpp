@@ -17,6 +17,7 @@
 #include "drivers/hid_source.hpp"
 #include "drivers/v4l2_capture.hpp"
 #include "drivers/xa_replay.hpp"
+#include "sim/faults.hpp"
 #include "sim/scenario.hpp"
 #include "sim/sources.hpp"
 
@@ -37,6 +38,51 @@ Eigen::Matrix4d simulatedMachinePose(const Config& c, const VesselModel& model) 
   T.topLeftCorner<3, 3>() = R;
   T.topRightCorner<3, 1>() = centroid - R * centroid + c.registration.sim_error_mm;
   return T;
+}
+
+// One plane's C-arm link (the kind [input] names), reported as a device. A bind the
+// policy refuses, a key file that cannot be read: a ConfigError naming the section.
+std::unique_ptr<drivers::AngulationLinkSource> angulationLink(PipelineBuilder& build, const Config& config,
+                                                              const drivers::UdpAngulationConfig& udp_options,
+                                                              const drivers::SerialAngulationConfig& serial_options,
+                                                              const std::string& role) {
+  std::unique_ptr<drivers::AngulationLinkSource> source;
+  if (config.input.angulation == AngulationInput::Udp) {
+    drivers::UdpAngulationConfig udp = udp_options;
+    udp.link.stale_after_ns = config.carm.staleAfterNs();
+    const std::string section = role == "angulation" ? "input.udp" : "biplane.input.udp";
+    try {
+      source = std::make_unique<drivers::UdpAngulationSource>(udp);
+    } catch (const std::invalid_argument& e) {  // the bind policy, the allow list
+      throw ConfigError(section + ": " + e.what());
+    } catch (const std::runtime_error& e) {  // the key file; a socket that cannot bind
+      throw ConfigError(section + ": " + e.what());
+    }
+  } else {
+    drivers::SerialAngulationConfig serial = serial_options;
+    serial.link.stale_after_ns = config.carm.staleAfterNs();
+    source = std::make_unique<drivers::SerialAngulationSource>(serial);
+  }
+  const drivers::AngulationLinkSource* carm = source.get();
+  build.device({role, [carm] { return carm->status(); }, [carm] {
+                  const drivers::LinkStatus ls = carm->linkStatus();
+                  const drivers::DeframerCounters& f = ls.counters.frames;
+                  return nlohmann::json{{"health", toString(ls.health)},
+                                        {"last_rejection", ls.last_rejection},
+                                        {"frames", f.frames},
+                                        {"samples", f.samples},
+                                        {"crc_failures", f.crc_failures},
+                                        {"garbage_bytes", f.garbage_bytes},
+                                        {"out_of_range", f.out_of_range},
+                                        {"clock_jumps", ls.counters.clock_jumps},
+                                        {"missed_frames", f.missed_frames},
+                                        {"unauthenticated", f.unauthenticated},
+                                        {"auth_failures", f.auth_failures},
+                                        {"replayed", f.replayed},
+                                        {"auth_stale", f.auth_stale},
+                                        {"unknown_senders", ls.counters.unknown_senders}};
+                }});
+  return source;
 }
 
 }  // namespace
@@ -67,14 +113,43 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   build.pacing(config.run.pacing == Pacing::Step);
   const TimeNs frame_period = periodFromRateNs(config.sim.fps);
   const sim::AngulationTrajectory trajectory = config.move.from(config.angulation);
-  build.frames(build.reported<Frame>("capture", fmt::format("simulated fluoroscopy {} fps", config.sim.fps), "frames",
-                                     std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory,
-                                                                           config.detector, config.sim.fps,
-                                                                           build.pacer())),
-               [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
-  build.angulation(build.reported<Timed<Angulation>>(
-      "angulation", fmt::format("simulated C-arm {} Hz", config.carm.update_hz), "samples",
-      std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer())));
+  // The faults the simulated devices follow (carmd soak), if a schedule is given.
+  std::shared_ptr<const sim::FaultSchedule> faults;
+  if (!config.sim_devices.faults.empty()) {
+    try {
+      faults = std::make_shared<const sim::FaultSchedule>(sim::FaultSchedule::load(config.sim_devices.faults));
+    } catch (const std::runtime_error& e) {
+      throw ConfigError(std::string("sim.devices.faults: ") + e.what());
+    }
+  }
+  const std::string grabber = fmt::format("simulated fluoroscopy {} fps", config.sim.fps);
+  auto fluoro_frames = std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory, config.detector,
+                                                             config.sim.fps, build.pacer());
+  std::unique_ptr<Source<Frame>> frames;
+  if (faults) {
+    // A grabber with faults reports its states as the V4L2 driver does (its watchdog too).
+    auto faulty = std::make_unique<sim::FaultyFrameSource>(
+        std::move(fluoro_frames), faults, grabber,
+        static_cast<TimeNs>(config.capture.no_signal_after_intervals * static_cast<double>(frame_period)));
+    const sim::FaultyFrameSource* f = faulty.get();
+    build.device({"capture", [f] { return f->status(); }, [f] {
+                    const sim::FaultyFrameCounters c = f->counters();
+                    return nlohmann::json{{"frames", c.frames}, {"lost", c.lost}, {"corrupt", c.corrupt}};
+                  }});
+    frames = std::move(faulty);
+  } else {
+    frames = build.reported<Frame>("capture", grabber, "frames", std::move(fluoro_frames));
+  }
+  build.frames(std::move(frames), [frame_period](std::uint64_t k) { return static_cast<TimeNs>(k) * frame_period; });
+  if (config.sim_devices.carm_link) {
+    if (config.run.pacing == Pacing::Step)
+      throw UsageError("run: sim.devices.carm_link takes the wall clock's angulation: not with step pacing");
+    build.angulation(angulationLink(build, config, config.udp, config.serial, "angulation"));
+  } else {
+    build.angulation(build.reported<Timed<Angulation>>(
+        "angulation", fmt::format("simulated C-arm {} Hz", config.carm.update_hz), "samples",
+        std::make_unique<sim::SimAngulationSource>(trajectory, config.carm.update_hz, build.pacer())));
+  }
   if (config.biplane.enabled) {
     // Plane B: static at its own angulation, exposed between plane A's frames (as a
     // biplane system pulses its two tubes in turn) by its own simulator (another noise).
@@ -94,7 +169,16 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
                      "angulation_b", fmt::format("simulated C-arm {} Hz", config.carm.update_hz), "samples",
                      std::make_unique<sim::SimAngulationSource>(still, config.carm.update_hz, build.pacer())));
   }
-  build.scriptedInputs();
+  if (faults) {
+    auto faulty = std::make_unique<sim::FaultyMirrorInputSource>(
+        std::make_unique<sim::SimMirrorInputSource>(config.mirror_script, build.pacer()), faults,
+        "scripted mirror swing");
+    const sim::FaultyMirrorInputSource* m = faulty.get();
+    build.device({"mirror", [m] { return m->status(); }, [m] { return nlohmann::json{{"dropped", m->dropped()}}; }});
+    build.inputs(std::move(faulty));
+  } else {
+    build.scriptedInputs();
+  }
   build.summary({{"source", "simulator"}});
   Pipeline pipeline = build.build();
   return runPipeline(options, pipeline, stop);
@@ -125,49 +209,11 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
                   }});
     return source;
   };
-  auto linkOf = [&](const drivers::UdpAngulationConfig& udp_options,
-                    const drivers::SerialAngulationConfig& serial_options,
-                    const std::string& role) -> std::unique_ptr<drivers::AngulationLinkSource> {
-    std::unique_ptr<drivers::AngulationLinkSource> source;
-    if (config.input.angulation == AngulationInput::Udp) {
-      drivers::UdpAngulationConfig udp = udp_options;
-      udp.link.stale_after_ns = config.carm.staleAfterNs();
-      const std::string section = role == "angulation" ? "input.udp" : "biplane.input.udp";
-      try {
-        source = std::make_unique<drivers::UdpAngulationSource>(udp);
-      } catch (const std::invalid_argument& e) {  // the bind policy, the allow list
-        throw ConfigError(section + ": " + e.what());
-      } catch (const std::runtime_error& e) {  // the key file; a socket that cannot bind
-        throw ConfigError(section + ": " + e.what());
-      }
-    } else {
-      drivers::SerialAngulationConfig serial = serial_options;
-      serial.link.stale_after_ns = config.carm.staleAfterNs();
-      source = std::make_unique<drivers::SerialAngulationSource>(serial);
-    }
-    const drivers::AngulationLinkSource* carm = source.get();
-    build.device({role, [carm] { return carm->status(); }, [carm] {
-                    const drivers::LinkStatus ls = carm->linkStatus();
-                    const drivers::DeframerCounters& f = ls.counters.frames;
-                    return nlohmann::json{{"health", toString(ls.health)},
-                                          {"last_rejection", ls.last_rejection},
-                                          {"frames", f.frames},
-                                          {"samples", f.samples},
-                                          {"crc_failures", f.crc_failures},
-                                          {"missed_frames", f.missed_frames},
-                                          {"unauthenticated", f.unauthenticated},
-                                          {"auth_failures", f.auth_failures},
-                                          {"replayed", f.replayed},
-                                          {"auth_stale", f.auth_stale},
-                                          {"unknown_senders", ls.counters.unknown_senders}};
-                  }});
-    return source;
-  };
   build.frames(grabberOf(config.capture, "capture"));
-  build.angulation(linkOf(config.udp, config.serial, "angulation"));
+  build.angulation(angulationLink(build, config, config.udp, config.serial, "angulation"));
   if (config.biplane.enabled)
     build.planeB(config.detector, grabberOf(config.capture_b, "capture_b"),
-                 linkOf(config.udp_b, config.serial_b, "angulation_b"));
+                 angulationLink(build, config, config.udp_b, config.serial_b, "angulation_b"));
 
   if (config.input.mirror == MirrorInputKind::Hid) {
     drivers::HidSourceConfig hc;

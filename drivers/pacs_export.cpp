@@ -240,8 +240,9 @@ RecordingExport exportRecording(const fs::path& dir) {
       } catch (const json::exception& e) {
         refuse(jsonl_path.string() + ":" + std::to_string(n) + ": " + e.what());
       }
-      if (!rec.contains("png") || !rec.contains("t_capture_ns"))
-        refuse(jsonl_path.string() + ":" + std::to_string(n) + ": record without png or t_capture_ns");
+      if (!rec.contains("t_capture_ns")) refuse(jsonl_path.string() + ":" + std::to_string(n) + ": record without t_capture_ns");
+      // A frame recorded without its picture ([record] png_every, or a PNG the disk refused).
+      if (!rec.contains("png")) continue;
       Plane& p = planes[rec.value("plane", "")];
       p.name = rec.value("plane", "");
       p.pngs.push_back(dir / rec["png"].get<std::string>());

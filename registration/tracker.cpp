@@ -67,7 +67,8 @@ std::optional<TrackedRegistration> RegistrationTracker::waitFor(TimeNs t_frame_n
 
 TrackerStats RegistrationTracker::stats() const {
   const WorkerCounters c = worker_.counters();
-  return {c.submitted, c.superseded, skipped_.load(), refined_.load(), accepted_.load(), failed_.load()};
+  return {c.submitted,      c.superseded,    skipped_.load(),   refined_.load(),
+          accepted_.load(), failed_.load(), fall_backs_.load()};
 }
 
 TrackedRegistration RegistrationTracker::work(const Job& job) {
@@ -87,9 +88,25 @@ TrackedRegistration RegistrationTracker::work(const Job& job) {
     last_.t_done_ns = monotonicNowNs();
     if (attempt.status == RegistrationStatus::Ok || attempt.status == RegistrationStatus::Weak) {
       ++accepted_;
+      // A fit from a refined pose passed the step limit (process): the two agree.
+      last_.confirmed = last_.shown.status != RegistrationStatus::Machine;
       last_.shown = attempt;
+      failures_in_a_row_ = 0;
     } else {
       ++failed_;
+      // The image keeps disagreeing with the pose drawn: give it up for the machine
+      // pose, from which the next attempts start (and which the step limit does not bind).
+      if (++failures_in_a_row_ >= params_.fall_back_after_failures && last_.shown.status != RegistrationStatus::Machine) {
+        RegistrationRecord machine;
+        machine.pose = machine_pose_;
+        machine.t_frame_ns = 0;  // confirmed on no frame
+        machine.reason = "tracking restarted from the machine pose after " + std::to_string(failures_in_a_row_) +
+                         " failed attempts in a row";
+        last_.shown = machine;
+        last_.confirmed = false;
+        failures_in_a_row_ = 0;
+        ++fall_backs_;
+      }
     }
   }
   return last_;
@@ -120,15 +137,22 @@ RegistrationRecord RegistrationTracker::process(const Job& job, const Eigen::Mat
                                            : refineViews(model_, filled, start, params_.refine).record;
   rec.t_frame_ns = job.t_capture_ns;
   refine_ms = msBetween(t0, monotonicNowNs());
+  // An accepted fit too far from a reference pose is refused, the pose left at `start`.
+  const auto refuseIfFar = [&](const Eigen::Matrix4d& from, double max_deg, double max_mm, const char* what) {
+    const auto [deg, mm] = poseDistance(from, rec.pose, model_.centroid());
+    if (deg <= max_deg && mm <= max_mm) return false;
+    std::ostringstream os;
+    os << what << " by " << deg << " deg, " << mm << " mm";
+    rec.status = RegistrationStatus::Failed;
+    rec.reason = os.str();
+    rec.pose = start;
+    return true;
+  };
   if (rec.status == RegistrationStatus::Ok || rec.status == RegistrationStatus::Weak) {
-    const auto [deg, mm] = poseDistance(machine_pose_, rec.pose, model_.centroid());
-    if (deg > params_.max_from_machine_deg || mm > params_.max_from_machine_mm) {
-      std::ostringstream os;
-      os << "drifted from the machine pose by " << deg << " deg, " << mm << " mm";
-      rec.status = RegistrationStatus::Failed;
-      rec.reason = os.str();
-      rec.pose = start;
-    }
+    if (!refuseIfFar(machine_pose_, params_.max_from_machine_deg, params_.max_from_machine_mm,
+                     "drifted from the machine pose") &&
+        last_.shown.status != RegistrationStatus::Machine)
+      refuseIfFar(start, params_.max_step_deg, params_.max_step_mm, "jumped from the last accepted pose");
   }
   return rec;
 }

@@ -44,6 +44,14 @@ struct TrackerParams {
   // registration: treated as failed.
   double max_from_machine_deg = 15.0;
   double max_from_machine_mm = 30.0;
+  // Between two refined poses a frame or two apart the patient moves little: a step
+  // further than this from the last accepted pose is a fit to something else (noise
+  // ridges, a C-arm angulation that is wrong), not motion: treated as failed.
+  double max_step_deg = 2.0;
+  double max_step_mm = 5.0;
+  // After this many failed attempts in a row, the last accepted pose is given up and
+  // tracking starts again from the machine pose (which the step limit does not bind).
+  int fall_back_after_failures = 2;
   // A refinement the gate refuses is retried by a local search around the last pose
   // (recoverNear: a few hundred orientations at their best in-plane shift, ~0.1-0.3 s
   // on the worker; the frame path never waits).
@@ -57,6 +65,12 @@ struct TrackerParams {
     v.field("max_from_machine_deg", max_from_machine_deg,
             "an accepted pose further from the machine pose than this is a drift: rejected", Range{0, 90});
     v.field("max_from_machine_mm", max_from_machine_mm, "", Range{0, 500});
+    v.field("max_step_deg", max_step_deg,
+            "a refined pose this far from the last accepted one (a frame or two before) is not motion: rejected",
+            Range{0, 90});
+    v.field("max_step_mm", max_step_mm, "", Range{0, 500});
+    v.field("fall_back_after_failures", fall_back_after_failures,
+            "failed attempts in a row after which tracking restarts from the machine pose", Range{1, 1000});
     v.field("recover", recover, "a refused refinement is retried by a local search around the last pose");
   }
 };
@@ -68,12 +82,16 @@ struct TrackerStats {
   std::uint64_t refined = 0;     // refinements run
   std::uint64_t accepted = 0;    // Ok or Weak
   std::uint64_t failed = 0;
+  std::uint64_t fall_backs = 0;  // restarts from the machine pose after failures in a row
 };
 
 // What the overlay of a frame uses.
 struct TrackedRegistration {
   RegistrationRecord shown;        // the pose drawn: newest accepted result, else the machine pose
   RegistrationRecord last_attempt;  // the newest refinement (Machine when none yet), its reason if it failed
+  // The pose drawn was accepted within the step limit of the refined pose before it:
+  // two fits agree. False for the machine pose and for a first fit from it.
+  bool confirmed = false;
   double refine_ms = 0.0;          // of the last attempt, features included
   TimeNs t_done_ns = 0;            // when the last attempt finished
   int views = 0;                   // planes the last attempt was refined on (0: none yet)
@@ -123,7 +141,8 @@ class RegistrationTracker {
   TrackerParams params_;
 
   TrackedRegistration last_;  // the worker thread's own copy of what it published
-  std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0};
+  int failures_in_a_row_ = 0;  // the worker thread's
+  std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0}, fall_backs_{0};
   Worker<Job, TrackedRegistration> worker_;  // last: starts once everything above exists
 };
 

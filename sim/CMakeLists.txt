@@ -4,6 +4,7 @@ add_library(carmd_sim
   sources.cpp
   scenario.cpp
   registration_cases.cpp
+  faults.cpp
 )
-target_link_libraries(carmd_sim PUBLIC carmd_core)
+target_link_libraries(carmd_sim PUBLIC carmd_core PRIVATE nlohmann_json::nlohmann_json)
 

@@ -199,3 +199,14 @@ set_tests_properties(service_vm PROPERTIES LABELS hil SKIP_RETURN_CODE 77 TIMEOU
 # installed by scripts/setup.sh); 77 = skipped, saying why. Leaves web-page.png here.
 add_test(NAME web_page COMMAND node ${CMAKE_CURRENT_SOURCE_DIR}/web/page.test.mjs $<TARGET_FILE:carmd> ${CMAKE_BINARY_DIR})
 set_tests_properties(web_page PROPERTIES LABELS e2e SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# The fault soak (soak/): its schedule, the simulated devices' faults, the recorder
+# through a full disk, the judgement of a recording (unit); and a 2-minute soak of the
+# whole daemon under faults (e2e; alone, as it holds both cores at 30 fps). In CI the
+# soak judges that each fault recovered before the next one (3 s); the 1 s limit is
+# the hour-long run's (docs/trust.md).
+add_executable(carmd_soak_tests test_soak.cpp test_overlay_trust.cpp)
+target_link_libraries(carmd_soak_tests PRIVATE carmd_soak carmd_daemon GTest::gtest_main)
+gtest_discover_tests(carmd_soak_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
+add_test(NAME Soak.TwoMinutesUnderFaults COMMAND carmd soak --minutes 2 --seed 7 --json --max-recovery-ms 3000)
+set_tests_properties(Soak.TwoMinutesUnderFaults PROPERTIES LABELS e2e TIMEOUT 600 RUN_SERIAL TRUE)

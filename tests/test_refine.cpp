@@ -277,6 +277,58 @@ TEST(RegistrationTracker, SkipsEmptyFramesKeepsThePoseOnFailureAndRefines) {
   EXPECT_LT(meanReprojectionPx(w, r->shown.pose), 0.5 * meanReprojectionPx(w, machine));
 }
 
+// A C-arm angulation that is wrong by a few degrees (the image disagrees with it): the
+// refinement would rotate the model to make up for it, a step no patient makes
+// between two frames. The tracker refuses the step, and after failures in a row
+// starts again from the machine pose.
+TEST(RegistrationTracker, APoseThatJumpsIsRefusedAndFailuresInARowFallBackToTheMachinePose) {
+  const World& w = world();
+  std::mt19937 rng(9);
+  const Eigen::Matrix4d machine = perturbation(rng, w, 1.0, 1.0);
+  TrackerParams params;
+  params.fall_back_after_failures = 2;
+  RegistrationTracker tracker(w.model, machine, params);
+  tracker.submit(frameOf(w.clean, 1000), w.view);
+  auto r = tracker.waitFor(1000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->shown.status, RegistrationStatus::Ok) << r->shown.reason;
+  EXPECT_FALSE(r->confirmed) << "a first fit from the machine pose has no second fit agreeing yet";
+  tracker.submit(frameOf(w.clean, 1500), w.view);
+  r = tracker.waitFor(1500, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  ASSERT_EQ(r->shown.status, RegistrationStatus::Ok) << r->shown.reason;
+  EXPECT_TRUE(r->confirmed);
+  const Eigen::Matrix4d good = r->shown.pose;
+
+  // The same image, with a view whose primary angle is 4 degrees off.
+  const CarmView wrong = makeCarmView(Angulation{34, 15, 1000, 750}, w.view.detector);
+  tracker.submit(frameOf(w.clean, 2000), wrong);
+  r = tracker.waitFor(2000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->last_attempt.status, RegistrationStatus::Failed);
+  EXPECT_NE(r->last_attempt.reason.find("jumped"), std::string::npos) << r->last_attempt.reason;
+  EXPECT_EQ(r->shown.pose, good) << "a refused step leaves the pose";
+  EXPECT_EQ(r->shown.status, RegistrationStatus::Ok);
+  EXPECT_EQ(tracker.stats().fall_backs, 0u);
+
+  tracker.submit(frameOf(w.clean, 3000), wrong);
+  r = tracker.waitFor(3000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->last_attempt.status, RegistrationStatus::Failed);
+  EXPECT_EQ(r->shown.status, RegistrationStatus::Machine) << "two failures in a row: back to the machine pose";
+  EXPECT_EQ(r->shown.pose, machine);
+  EXPECT_EQ(r->shown.t_frame_ns, 0) << "the machine pose was confirmed on no frame";
+  EXPECT_FALSE(r->confirmed);
+  EXPECT_EQ(tracker.stats().fall_backs, 1u);
+
+  // The right view again: tracked from the machine pose, accepted.
+  tracker.submit(frameOf(w.clean, 4000), w.view);
+  r = tracker.waitFor(4000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->shown.status, RegistrationStatus::Ok) << r->last_attempt.reason;
+  EXPECT_LT(meanReprojectionPx(w, r->shown.pose), 0.5);
+}
+
 // submit() never waits for the worker: a burst is absorbed, older frames superseded.
 TEST(RegistrationTracker, ABurstOfFramesIsSupersededNotQueued) {
   const World& w = world();
