@@ -38,6 +38,7 @@ namespace {
 
 constexpr double kFps = 30.0;
 constexpr double kCarmHz = 50.0;
+constexpr std::size_t kMaxCrashes = 10;  // more: a run that cannot live, not a soak
 
 void sleepUntil(TimeNs t) {
   const TimeNs left = t - monotonicNowNs();
@@ -365,12 +366,35 @@ nlohmann::json runSoak(const SoakOptions& options) {
   std::vector<nlohmann::json> crashes;
   children.push_back(spawn(options.carmd, config_path, options.sets, rec_root / "rec-0", work / "run-0.log"));
   std::atomic<bool> stop{false};
-  std::thread carm([&] { sendAngulation(udp, config.angulation, schedule, t_end, options.seed, stop); });
+  // The soak's own threads: an error in one ends it (logged), never the process; both
+  // are stopped and joined however this function is left.
+  const auto guarded = [](const char* what, auto body) {
+    return [what, body] {
+      try {
+        body();
+      } catch (const std::exception& e) {
+        spdlog::error("soak: {}: {}", what, e.what());
+      }
+    };
+  };
   ClientFaults clients;
   clients.http_port = http;
   clients.igtl_port = igtl;
   clients.disk = disk;
-  std::thread client_thread([&] { clients.run(schedule, stop); });
+  struct Threads {
+    std::atomic<bool>& stop;
+    std::vector<std::thread> threads;
+    void join() {
+      stop = true;
+      for (std::thread& t : threads)
+        if (t.joinable()) t.join();
+    }
+    ~Threads() { join(); }
+  } threads{stop, {}};
+  threads.threads.emplace_back(guarded("the C-arm", [&] {
+    sendAngulation(udp, config.angulation, schedule, t_end, options.seed, stop);
+  }));
+  threads.threads.emplace_back(guarded("the clients", [&] { clients.run(schedule, stop); }));
 
   std::optional<double> up_ms;
   std::optional<Usage> base, last;
@@ -386,6 +410,10 @@ nlohmann::json runSoak(const SoakOptions& options) {
       crashes.push_back({{"at_s", static_cast<double>(monotonicNowNs() - t_begin) / kNsPerS},
                          {"exit", code},
                          {"log", c.log.string()}});
+      if (crashes.size() > kMaxCrashes) {
+        spdlog::error("soak: the run died {} times; the soak stops ({})", crashes.size(), c.log.string());
+        break;
+      }
       spdlog::error("soak: the run died ({}); restarting it", code);
       const std::string n = std::to_string(children.size());
       children.push_back(spawn(options.carmd, config_path, options.sets, rec_root / ("rec-" + n), work / ("run-" + n + ".log")));
@@ -404,13 +432,15 @@ nlohmann::json runSoak(const SoakOptions& options) {
       }
     }
   }
-  stop = true;
-  carm.join();
-  client_thread.join();
+  threads.join();
   // The end: measured after the last fault's quiet time, before the stop.
-  if (auto u = usageOf(children.back().pid)) last = u;
-  ::kill(children.back().pid, SIGTERM);
-  const int exit_code = waitFor(children.back().pid, std::chrono::seconds(120));
+  // The end (unless the soak gave up on a run that kept dying: it is gone already).
+  int exit_code = crashes.size() > kMaxCrashes ? crashes.back()["exit"].get<int>() : 0;
+  if (crashes.size() <= kMaxCrashes) {
+    if (auto u = usageOf(children.back().pid)) last = u;
+    ::kill(children.back().pid, SIGTERM);
+    exit_code = waitFor(children.back().pid, std::chrono::seconds(120));
+  }
 
   // The recordings, in order: records judged together, frames counted per run.
   std::vector<SoakRecord> records;
