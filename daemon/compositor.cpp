@@ -33,8 +33,9 @@ Compositor::Compositor(const Config& config, const Detector& detector, const Ves
       plane_(std::move(plane)) {}
 
 Compositor::Geometry Compositor::judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                                               TimeNs t_now_ns) const {
+                                               TimeNs t_now_ns) {
   Geometry g;
+  g.jump = watchForJump(angulation);
   if (frame.corrupt) {
     g.reason = "corrupt frame";
     return g;
@@ -154,23 +155,30 @@ DrawSettings Compositor::drawSettings() const {
   return s;
 }
 
-std::string Compositor::registrationDoubt(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                                          const TrackedRegistration& registration) {
-  const bool tracking = config_.registration.tracking;
-  const RegistrationRecord& shown = registration.shown;
+std::string Compositor::watchForJump(const std::optional<Timed<Angulation>>& angulation) {
   // The C-arm's angles cannot change faster than it moves; a change that does, with
   // no motion reported, is a glitch of the link or the C-arm's sensors.
+  std::string jump;
   if (angulation && last_sample_ && angulation->t_ns != last_sample_->t_ns && !angulation->value.moving &&
       !last_sample_->value.moving) {
     const double dt_s = std::max(1e-3, static_cast<double>(angulation->t_ns - last_sample_->t_ns) / kNsPerS);
     const double d = std::max(std::abs(angulation->value.primary_deg - last_sample_->value.primary_deg),
                               std::abs(angulation->value.secondary_deg - last_sample_->value.secondary_deg));
-    if (d > 0.5 && d / dt_s > config_.carm.max_speed_deg_s) {
-      lost_t_ns_ = angulation->t_ns;
-      lost_ = fmt::format("angulation jumped {:.1f} deg in {:.0f} ms without motion", d, dt_s * 1e3);
-    }
+    if (d > 0.5 && d / dt_s > config_.carm.max_speed_deg_s)
+      jump = fmt::format("angulation jumped {:.1f} deg in {:.0f} ms without motion", d, dt_s * 1e3);
   }
   if (angulation) last_sample_ = angulation;
+  return jump;
+}
+
+std::string Compositor::registrationDoubt(const Frame& frame, const Geometry& geometry,
+                                          const TrackedRegistration& registration) {
+  const bool tracking = config_.registration.tracking;
+  const RegistrationRecord& shown = registration.shown;
+  if (!geometry.jump.empty()) {
+    lost_t_ns_ = frame.t_capture_ns;
+    lost_ = geometry.jump;
+  }
   // Tracking gave its pose up (the image kept disagreeing): the machine pose it fell
   // back to is no more trusted than the geometry that made the fits fail.
   if (tracking && lost_t_ns_ < 0 && shown.status == RegistrationStatus::Machine && !shown.reason.empty()) {
@@ -217,8 +225,8 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
     r.reason = "overlay switched off";
   }
   r.registration = registration;
-  // Every frame with an angulation is watched for jumps, live or not.
-  if (std::string doubt = registrationDoubt(frame, angulation, registration);
+  // A frame fresh in its geometry may still be in doubt for its registration.
+  if (std::string doubt = registrationDoubt(frame, geometry, registration);
       !doubt.empty() && r.state == OverlayState::Live) {
     r.state = OverlayState::Stale;
     r.reason = std::move(doubt);

@@ -49,6 +49,10 @@ class Compositor {
     std::optional<CarmView> view;
     OverlayState state = OverlayState::Hidden;
     std::string reason;
+    // Set when the angulation changed faster than a C-arm moves, with no motion
+    // reported, since the previous frame's (a glitch of the link or the sensors): the
+    // pose fitted before it is no evidence for this view. Why, or "".
+    std::string jump;
   };
 
   // One plane's compositor. `detector`: that plane's. `mirror`: the one mirror every
@@ -63,8 +67,8 @@ class Compositor {
 
   // `angulation` is the sample valid at the frame's capture time, if any. `t_now_ns`
   // is when the frame is composed: a frame older than the stale limit is not live.
-  Geometry judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
-                         TimeNs t_now_ns) const;
+  // Called once per frame, in order: every sample is watched for jumps, live or not.
+  Geometry judgeGeometry(const Frame& frame, const std::optional<Timed<Angulation>>& angulation, TimeNs t_now_ns);
   // The output frame, drawn with `registration` (the pose of this instant, from the
   // tracker or the machine) and the mirror as it now stands.
   OutputFrame compose(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
@@ -89,8 +93,10 @@ class Compositor {
   // ("": it may): an angulation that jumped (a glitch, not a move), or tracking that
   // gave its pose up, until two agreeing fits after it confirm the geometry; or a
   // refined pose the newest attempts keep failing to confirm.
-  std::string registrationDoubt(const Frame& frame, const std::optional<Timed<Angulation>>& angulation,
+  std::string registrationDoubt(const Frame& frame, const Geometry& geometry,
                                 const TrackedRegistration& registration);
+  // The Geometry::jump of a sample against the previous frame's ("" when none).
+  std::string watchForJump(const std::optional<Timed<Angulation>>& angulation);
 
   const Config& config_;
   Detector detector_;

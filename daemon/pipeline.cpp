@@ -87,7 +87,7 @@ nlohmann::json trackerSummary(const RegistrationTracker& tracker) {
   const TrackedRegistration last = tracker.latest();
   return {{"submitted", ts.submitted}, {"superseded", ts.superseded}, {"skipped", ts.skipped},
           {"refined", ts.refined},     {"accepted", ts.accepted},     {"failed", ts.failed},
-          {"fall_backs", ts.fall_backs},
+          {"fall_backs", ts.fall_backs},   {"restarts", ts.restarts},
           {"last_status", toString(last.last_attempt.status)},
           {"last_reason", last.last_attempt.reason}, {"last_views", last.views}};
 }
@@ -293,6 +293,11 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       Compositor::Geometry geo_a, geo_b;
       if (fa) geo_a = judge(a, *fa, ang_a);
       if (fb) geo_b = judge(*b, *fb, ang_b);
+      // An angulation that jumped: the pose fitted before it says nothing of this view.
+      if (tracker) {
+        if (fa && !geo_a.jump.empty()) tracker->restartFromMachine(fa->t_capture_ns, geo_a.jump);
+        if (fb && !geo_b.jump.empty()) tracker->restartFromMachine(fb->t_capture_ns, geo_b.jump);
+      }
       const bool pair = fa && fb && std::abs(fb->t_capture_ns - fa->t_capture_ns) <= pair_within_ns;
       paired += pair;
 

@@ -54,6 +54,12 @@ void RegistrationTracker::submit(const Frame& frame, const CarmView& view) {
   submit(std::span<const Shot>(&shot, 1));
 }
 
+void RegistrationTracker::restartFromMachine(TimeNs t_capture_ns, std::string reason) {
+  const std::lock_guard lock(restart_mutex_);
+  restart_from_ns_ = std::max(restart_from_ns_, t_capture_ns);
+  restart_reason_ = std::move(reason);
+}
+
 TrackedRegistration RegistrationTracker::latest() const { return *worker_.latest(); }
 
 std::optional<TrackedRegistration> RegistrationTracker::waitFor(TimeNs t_frame_ns,
@@ -67,11 +73,33 @@ std::optional<TrackedRegistration> RegistrationTracker::waitFor(TimeNs t_frame_n
 
 TrackerStats RegistrationTracker::stats() const {
   const WorkerCounters c = worker_.counters();
-  return {c.submitted,      c.superseded,    skipped_.load(),   refined_.load(),
-          accepted_.load(), failed_.load(), fall_backs_.load()};
+  return {c.submitted,      c.superseded,    skipped_.load(),    refined_.load(),
+          accepted_.load(), failed_.load(), fall_backs_.load(), restarts_.load()};
+}
+
+void RegistrationTracker::restartShown(std::string reason) {
+  RegistrationRecord machine;
+  machine.pose = machine_pose_;
+  machine.t_frame_ns = 0;  // confirmed on no frame
+  machine.reason = std::move(reason);
+  last_.shown = std::move(machine);
+  last_.confirmed = false;
+  failures_in_a_row_ = 0;
 }
 
 TrackedRegistration RegistrationTracker::work(const Job& job) {
+  // A restart asked for this frame or an earlier one (a request for a later frame
+  // waits: this frame was captured before the geometry changed).
+  {
+    const std::lock_guard lock(restart_mutex_);
+    if (restart_from_ns_ > restarted_for_ns_ && job.t_capture_ns >= restart_from_ns_) {
+      restarted_for_ns_ = restart_from_ns_;
+      if (last_.shown.status != RegistrationStatus::Machine) {
+        restartShown("tracking restarted from the machine pose: " + restart_reason_);
+        ++restarts_;
+      }
+    }
+  }
   // Warm start from the last accepted pose.
   double refine_ms = 0.0;
   int views = 0;
@@ -97,14 +125,8 @@ TrackedRegistration RegistrationTracker::work(const Job& job) {
       // The image keeps disagreeing with the pose drawn: give it up for the machine
       // pose, from which the next attempts start (and which the step limit does not bind).
       if (++failures_in_a_row_ >= params_.fall_back_after_failures && last_.shown.status != RegistrationStatus::Machine) {
-        RegistrationRecord machine;
-        machine.pose = machine_pose_;
-        machine.t_frame_ns = 0;  // confirmed on no frame
-        machine.reason = "tracking restarted from the machine pose after " + std::to_string(failures_in_a_row_) +
-                         " failed attempts in a row";
-        last_.shown = machine;
-        last_.confirmed = false;
-        failures_in_a_row_ = 0;
+        restartShown("tracking restarted from the machine pose after " + std::to_string(failures_in_a_row_) +
+                     " failed attempts in a row");
         ++fall_backs_;
       }
     }

@@ -12,6 +12,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <mutex>
 #include <optional>
 #include <span>
 #include <string>
@@ -83,6 +84,7 @@ struct TrackerStats {
   std::uint64_t accepted = 0;    // Ok or Weak
   std::uint64_t failed = 0;
   std::uint64_t fall_backs = 0;  // restarts from the machine pose after failures in a row
+  std::uint64_t restarts = 0;    // restarts from the machine pose the frame path asked for
 };
 
 // What the overlay of a frame uses.
@@ -119,6 +121,11 @@ class RegistrationTracker {
   // signal are left out; a job with none left is skipped.
   void submit(std::span<const Shot> shots);
   void submit(const Frame& frame, const CarmView& view);
+  // The geometry changed in a way no motion explains (an angulation that jumped): the
+  // pose fitted before it is no evidence for the frames captured from t_capture_ns on,
+  // so their refinement starts from the machine pose, as after failures in a row but
+  // without spending them. Call before submitting that frame. Never blocks.
+  void restartFromMachine(TimeNs t_capture_ns, std::string reason);
   TrackedRegistration latest() const;
   // Waits until the frame captured at t_frame_ns (or a later one) has been processed.
   std::optional<TrackedRegistration> waitFor(TimeNs t_frame_ns, std::chrono::milliseconds timeout) const;
@@ -141,8 +148,15 @@ class RegistrationTracker {
   TrackerParams params_;
 
   TrackedRegistration last_;  // the worker thread's own copy of what it published
+  // Gives the pose drawn up for the machine pose (the worker thread's).
+  void restartShown(std::string reason);
+
   int failures_in_a_row_ = 0;  // the worker thread's
-  std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0}, fall_backs_{0};
+  TimeNs restarted_for_ns_ = -1;  // the worker thread's: the restart request it has done
+  mutable std::mutex restart_mutex_;
+  TimeNs restart_from_ns_ = -1;  // the newest request: frames captured from then on
+  std::string restart_reason_;
+  std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0}, fall_backs_{0}, restarts_{0};
   Worker<Job, TrackedRegistration> worker_;  // last: starts once everything above exists
 };
 

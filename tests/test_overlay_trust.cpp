@@ -74,6 +74,27 @@ TEST(OverlayTrust, AnAngulationJumpIsNotLiveUntilAPoseFittedAfterItConfirmsIt) {
   EXPECT_EQ(b.frame(1166, 38.0, accepted(1100)).state, OverlayState::Live);
 }
 
+// The jump is the frame's geometry's to report, before registration: the frame loop
+// tells the tracker to start again from the machine pose for that frame.
+TEST(OverlayTrust, TheFrameWhoseAngulationJumpedSaysSoInItsGeometry) {
+  Bench b;
+  const auto judge = [&](double t_ms, double primary_deg, bool moving = false) {
+    Frame f;
+    f.image = GreyImage(128, 128, 8);
+    f.t_capture_ns = static_cast<TimeNs>(t_ms * kNsPerMs);
+    Timed<Angulation> a{f.t_capture_ns - 10 * kNsPerMs, b.config.angulation};
+    a.value.primary_deg = primary_deg;
+    a.value.moving = moving;
+    return b.compositor.judgeGeometry(f, a, f.t_capture_ns);
+  };
+  EXPECT_EQ(judge(1000, 30.0).jump, "");
+  const Compositor::Geometry jumped = judge(1033, 38.0);
+  EXPECT_EQ(jumped.jump, "angulation jumped 8.0 deg in 33 ms without motion");
+  EXPECT_EQ(jumped.state, OverlayState::Live) << "fresh in its geometry; the doubt is the registration's";
+  EXPECT_EQ(judge(1066, 38.0).jump, "") << "once: the next frame's sample agrees with it";
+  EXPECT_EQ(judge(1100, 30.0, /*moving=*/true).jump, "") << "a move the C-arm reports is no jump";
+}
+
 TEST(OverlayTrust, TrackingThatFellBackToTheMachinePoseIsNotLiveUntilTwoFitsAgree) {
   Bench b;
   EXPECT_EQ(b.frame(1000, 30.0, accepted(990)).state, OverlayState::Live);

@@ -329,6 +329,48 @@ TEST(RegistrationTracker, APoseThatJumpsIsRefusedAndFailuresInARowFallBackToTheM
   EXPECT_LT(meanReprojectionPx(w, r->shown.pose), 0.5);
 }
 
+// The frame path saw the angulation jump: from the frame it names on, tracking starts
+// again from the machine pose at once, without spending failed attempts on the pose
+// fitted under the old view; a frame captured before it is tracked as before.
+TEST(RegistrationTracker, ARestartAskedForAFrameStartsItsRefinementFromTheMachinePose) {
+  const World& w = world();
+  std::mt19937 rng(9);
+  const Eigen::Matrix4d machine = perturbation(rng, w, 1.0, 1.0);
+  RegistrationTracker tracker(w.model, machine);
+  std::optional<TrackedRegistration> r;
+  for (TimeNs t : {1000, 1500}) {  // one at a time: a second would supersede the first
+    tracker.submit(frameOf(w.clean, t), w.view);
+    r = tracker.waitFor(t, std::chrono::seconds(20));
+    ASSERT_TRUE(r);
+  }
+  ASSERT_TRUE(r->confirmed) << r->last_attempt.reason;
+
+  const CarmView wrong = makeCarmView(Angulation{34, 15, 1000, 750}, w.view.detector);
+  tracker.restartFromMachine(2000, "angulation jumped 4.0 deg in 33 ms without motion");
+  tracker.submit(frameOf(w.clean, 1900), wrong);  // captured before the jump it was told of
+  r = tracker.waitFor(1900, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_NE(r->last_attempt.reason.find("jumped from the last accepted pose"), std::string::npos)
+      << r->last_attempt.reason;
+  EXPECT_EQ(tracker.stats().restarts, 0u);
+
+  tracker.submit(frameOf(w.clean, 2000), wrong);
+  r = tracker.waitFor(2000, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_EQ(tracker.stats().restarts, 1u);
+  EXPECT_EQ(tracker.stats().fall_backs, 0u);
+  // Refined from the machine pose, which the step limit does not bind: accepted, a
+  // first fit that no second one confirms yet.
+  EXPECT_EQ(r->shown.status, RegistrationStatus::Ok) << r->last_attempt.reason;
+  EXPECT_EQ(r->shown.t_frame_ns, 2000);
+  EXPECT_FALSE(r->confirmed);
+  tracker.submit(frameOf(w.clean, 2500), wrong);
+  r = tracker.waitFor(2500, std::chrono::seconds(20));
+  ASSERT_TRUE(r);
+  EXPECT_TRUE(r->confirmed) << r->last_attempt.reason;
+  EXPECT_EQ(tracker.stats().restarts, 1u) << "a request is done once";
+}
+
 // submit() never waits for the worker: a burst is absorbed, older frames superseded.
 TEST(RegistrationTracker, ABurstOfFramesIsSupersededNotQueued) {
   const World& w = world();
