@@ -110,6 +110,8 @@ int listen(const PacsCli& cli, const std::atomic<bool>& stop) {
   o.out_dir = cli.out;
   o.accept_aets = cli.accept_aets;
   o.allow_remote = cli.allow_remote;
+  if (!cli.tls_key.empty() || !cli.tls_cert.empty() || !cli.tls_ca.empty())
+    o.tls = drivers::TlsFiles{cli.tls_key, cli.tls_cert, cli.tls_ca};
   o.timeout_s = config.pacs.timeout_s;
   const drivers::ListenerCounters c = drivers::pacsListen(o, stop);
   std::cout << json{{"stored", c.stored}, {"refused_objects", c.refused_objects},
@@ -195,7 +197,11 @@ void addPacsCommands(CLI::App& app, PacsCli& cli) {
   cli.listen->add_option("--aet", cli.aet, "The listener's AE title");
   cli.listen->add_option("--accept-aet", cli.accept_aets, "Calling AE titles accepted (repeatable; default: any)");
   cli.listen->add_flag("--allow-remote", cli.allow_remote,
-                       "Accept associations from non-loopback hosts (default: loopback only)");
+                       "Accept associations from non-loopback hosts (default: loopback only); needs TLS");
+  cli.listen->add_option("--tls-key", cli.tls_key, "DICOM TLS: the listener's private key (PEM, mode 0600)");
+  cli.listen->add_option("--tls-cert", cli.tls_cert, "DICOM TLS: the listener's certificate (PEM)");
+  cli.listen->add_option("--tls-ca", cli.tls_ca,
+                         "DICOM TLS: the CA certificate (PEM) a peer's certificate must be signed by");
   common(cli.listen, false);
 
   cli.queue_cmd = group->add_subcommand("queue", "Show the send queue (JSON), or send what is pending");

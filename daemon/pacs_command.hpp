@@ -34,6 +34,7 @@ struct PacsCli {
   std::string aet = "CARMD";
   std::vector<std::string> accept_aets;
   bool allow_remote = false;
+  std::string tls_key, tls_cert, tls_ca;  // listen over TLS (all three, or none)
   bool flush = false;
   CLI::App *send = nullptr, *store = nullptr, *fetch = nullptr, *listen = nullptr, *queue_cmd = nullptr,
            *echo = nullptr;

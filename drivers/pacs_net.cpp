@@ -13,7 +13,10 @@
 #include <dcmtk/dcmnet/diutil.h>
 #include <dcmtk/dcmnet/scp.h>
 #include <dcmtk/dcmnet/scu.h>
+#include <dcmtk/dcmtls/tlslayer.h>
+#include <dcmtk/oflog/appender.h>
 #include <dcmtk/oflog/oflog.h>
+#include <dcmtk/oflog/spi/logevent.h>
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
@@ -26,6 +29,7 @@
 #include <set>
 #include <system_error>
 
+#include "core/secret_file.hpp"
 #include "drivers/dicom_pixels.hpp"
 
 namespace carmd::drivers {
@@ -104,9 +108,40 @@ bool validUid(const std::string& uid) {
 }
 
 // DCMTK's network layer notes every association step at INFO; carmd logs its own.
+// Associations DcmSCP could not receive (it logs why and goes on listening): a TLS
+// handshake that failed, a connection closed before its request.
+std::atomic<std::uint64_t> g_unreceived_associations{0};
+
+// DCMTK's network log (warnings and errors) into carmd's, instead of its own lines
+// on stderr; what the listener counts is taken from it.
+class DcmnetToSpdlog : public dcmtk::log4cplus::Appender {
+ public:
+  ~DcmnetToSpdlog() override { destructorImpl(); }
+  void close() override {}
+
+ protected:
+  void append(const dcmtk::log4cplus::spi::InternalLoggingEvent& event) override {
+    const std::string message = event.getMessage().c_str();
+    static constexpr std::string_view kUnreceived = "Could not receive association request: ";
+    if (message.starts_with(kUnreceived)) {
+      ++g_unreceived_associations;
+      spdlog::warn("pacs listen: association refused: {}", message.substr(kUnreceived.size()));
+    } else if (event.getLogLevel() >= OFLogger::ERROR_LOG_LEVEL) {
+      spdlog::error("DICOM network: {}", message);
+    } else {
+      spdlog::warn("DICOM network: {}", message);
+    }
+  }
+};
+
 void quietDcmnet() {
   static std::once_flag once;
-  std::call_once(once, [] { OFLog::getLogger("dcmtk.dcmnet").setLogLevel(OFLogger::WARN_LOG_LEVEL); });
+  std::call_once(once, [] {
+    OFLogger log = OFLog::getLogger("dcmtk.dcmnet");
+    log.setLogLevel(OFLogger::WARN_LOG_LEVEL);
+    log.addAppender(dcmtk::log4cplus::SharedAppenderPtr(new DcmnetToSpdlog));
+    log.setAdditivity(false);  // not also DCMTK's console appender
+  });
 }
 
 void configure(DcmSCU& scu, const PacsPeer& peer, const PacsSession& s) {
@@ -478,6 +513,32 @@ void moveListenerToLoopback(int spare_port, int port) {
   ::fcntl(theirs, F_SETFD, FD_CLOEXEC);
 }
 
+// The listener's TLS layer (TlsFiles): BCP 195 non-downgrading, the peer's certificate
+// required and verified against the CA. Every problem names the file.
+std::unique_ptr<DcmTLSTransportLayer> listenerTls(const TlsFiles& f) {
+  for (const auto& [path, flag] : {std::pair{f.key, "--tls-key"}, {f.cert, "--tls-cert"}, {f.ca, "--tls-ca"}})
+    if (path.empty()) throw InputError(std::string("listen: TLS needs ") + flag, "pacs");
+  try {
+    readPrivateFile(f.key.string(), "listen --tls-key " + f.key.string(), 1 << 16);  // 0600, ours
+  } catch (const std::runtime_error& e) {
+    throw InputError(e.what(), "pacs");
+  }
+  auto tls = std::make_unique<DcmTLSTransportLayer>(NET_ACCEPTOR, nullptr, OFTrue);
+  const auto check = [](const OFCondition& c, const std::string& what) {
+    if (c.bad()) throw InputError("listen: " + what + ": " + c.text(), "pacs");
+  };
+  check(tls->setTLSProfile(TSP_Profile_BCP195_ND), "TLS profile");
+  check(tls->activateCipherSuites(), "TLS cipher suites");
+  check(tls->setPrivateKeyFile(f.key.c_str(), DCF_Filetype_PEM), "--tls-key " + f.key.string());
+  check(tls->setCertificateFile(f.cert.c_str(), DCF_Filetype_PEM), "--tls-cert " + f.cert.string());
+  if (!tls->checkPrivateKeyMatchesCertificate())
+    throw InputError("listen: --tls-key " + f.key.string() + " is not the key of --tls-cert " + f.cert.string(),
+                     "pacs");
+  check(tls->addTrustedCertificateFile(f.ca.c_str(), DCF_Filetype_PEM), "--tls-ca " + f.ca.string());
+  tls->setCertificateVerification(DCV_requireCertificate);
+  return tls;
+}
+
 class StoreScp : public DcmSCP {
  public:
   StoreScp(const ListenerOptions& o, const std::atomic<bool>& stop) : options_(o), stop_(stop) {
@@ -580,7 +641,13 @@ ListenerCounters pacsListen(const ListenerOptions& options, const std::atomic<bo
   std::error_code ec;
   fs::create_directories(options.out_dir, ec);
   if (ec) throw InputError(options.out_dir.string() + ": cannot create: " + ec.message(), "pacs");
+  if (options.allow_remote && !options.tls)
+    throw InputError("listen: --allow-remote needs TLS (--tls-key, --tls-cert, --tls-ca): beyond loopback only "
+                     "peers with a certificate of the CA are heard (an AE title is a filter, not a key)",
+                     "pacs");
+  const std::unique_ptr<DcmTLSTransportLayer> tls = options.tls ? listenerTls(*options.tls) : nullptr;
   StoreScp scp(options, stop);
+  if (tls) scp.getConfig().setTransportLayer(tls.get());
   const int spare = options.allow_remote ? 0 : sparePort();
   if (spare) scp.getConfig().setPort(static_cast<Uint16>(spare));
   OFCondition c = scp.openListenPort();
@@ -588,8 +655,11 @@ ListenerCounters pacsListen(const ListenerOptions& options, const std::atomic<bo
   if (spare) moveListenerToLoopback(spare, options.port);
   spdlog::info("pacs listen: listening on port {} as {} (storing into {}; {})", options.port, options.aet,
                options.out_dir.string(),
-               options.allow_remote ? "on every address" : "on 127.0.0.1 only");
+               std::string(options.allow_remote ? "on every address" : "on 127.0.0.1 only") +
+                   (tls ? ", TLS with peer certificates of " + options.tls->ca.string() : ", no TLS"));
+  const std::uint64_t unreceived_before = g_unreceived_associations.load();
   c = scp.acceptAssociations();
+  scp.counters.refused_associations += g_unreceived_associations.load() - unreceived_before;
   if (c.bad() && c != NET_EC_StopAfterConnectionTimeout && c != NET_EC_StopAfterAssociation)
     throw PacsError("listen: " + std::string(c.text()));
   spdlog::info("pacs listen: stopped ({} stored, {} objects refused, {} associations refused)",

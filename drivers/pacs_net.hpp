@@ -6,6 +6,7 @@
 #include <atomic>
 #include <cstdint>
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -70,19 +71,31 @@ struct FetchResult {
 FetchResult pacsFetch(const PacsPeer& peer, const PacsSession& session, const FetchQuery& query,
                       const std::filesystem::path& out_dir);
 
+// DICOM over TLS (PS3.15 B.1, the BCP 195 non-downgrading profile) with both ends
+// authenticated by certificates: the listener's key and certificate (PEM), and the
+// certificate authority its peers' certificates must be signed by. The key file is a
+// secret: carmd's user's own, mode 0600 (core/secret_file.hpp).
+struct TlsFiles {
+  std::filesystem::path key, cert, ca;
+};
+
 struct ListenerOptions {
   int port = 11112;
   std::string aet = "CARMD";
   std::filesystem::path out_dir;
   std::vector<std::string> accept_aets;  // empty: any calling AE title
-  bool allow_remote = false;             // false: associations from non-loopback hosts are refused
+  // false: associations from non-loopback hosts are refused. true needs `tls`: an AE
+  // title is a filter, not a key, so beyond loopback only peers that present a
+  // certificate of the CA are heard.
+  bool allow_remote = false;
+  std::optional<TlsFiles> tls;  // set: every association is TLS with a peer certificate
   int timeout_s = 30;
 };
 
 struct ListenerCounters {
   std::uint64_t stored = 0;
   std::uint64_t refused_objects = 0;
-  std::uint64_t refused_associations = 0;
+  std::uint64_t refused_associations = 0;  // AE title, host, or TLS handshake (no or a foreign certificate)
 };
 
 // Why an object the C-STORE SCP received cannot be stored ("" when it can): its UIDs
@@ -96,7 +109,8 @@ std::string receivedObjectProblem(DcmDataset& ds, const std::string& command_sop
 // associations from AE titles not accepted; runs until `stop` (checked every second).
 // DCMTK 3.6.7's DcmSCP listens on every interface: loopback-only is enforced per
 // association (the peer's address) unless allow_remote. Throws PacsError when the
-// port cannot be opened.
+// port cannot be opened, InputError when allow_remote has no TLS or a TLS file is
+// missing, unreadable, not 0600 (the key) or not PEM.
 ListenerCounters pacsListen(const ListenerOptions& options, const std::atomic<bool>& stop);
 
 }  // namespace carmd::drivers

@@ -566,6 +566,99 @@ TEST(Pacs, ListenerRefusesUnknownAeTitlesAndMalformedObjectsAndKeepsRunning) {
       << listener.log();
 }
 
+// A test PKI made with the openssl tool: a CA, the listener's and a peer's key and
+// certificate signed by it, and a peer with a certificate of another CA. RSA 2048,
+// SHA-256: what the BCP 195 profile accepts.
+struct TestPki {
+  fs::path ca, key, cert, peer_key, peer_cert, foreign_key, foreign_cert;
+};
+
+bool makeTestPki(const fs::path& dir, TestPki& pki) {
+  fs::create_directories(dir);
+  const auto run = [&](const std::string& args) {
+    return std::system(("cd " + dir.string() + " && openssl " + args + " >> openssl.log 2>&1").c_str()) == 0;
+  };
+  const auto signedBy = [&](const std::string& name, const std::string& ca) {
+    return run("req -newkey rsa:2048 -nodes -keyout " + name + ".key -out " + name + ".csr -subj /CN=" + name) &&
+           run("x509 -req -sha256 -days 2 -in " + name + ".csr -CA " + ca + ".crt -CAkey " + ca +
+               ".key -CAcreateserial -out " + name + ".crt");
+  };
+  if (!run("req -x509 -sha256 -newkey rsa:2048 -nodes -days 2 -keyout ca.key -out ca.crt -subj /CN=carmd-test-ca") ||
+      !run("req -x509 -sha256 -newkey rsa:2048 -nodes -days 2 -keyout other-ca.key -out other-ca.crt "
+           "-subj /CN=someone-elses-ca") ||
+      !signedBy("listener", "ca") || !signedBy("peer", "ca") || !signedBy("foreign", "other-ca"))
+    return false;
+  for (const char* k : {"listener.key", "peer.key", "foreign.key"})
+    fs::permissions(dir / k, fs::perms::owner_read | fs::perms::owner_write);
+  pki = {dir / "ca.crt",   dir / "listener.key", dir / "listener.crt", dir / "peer.key",
+         dir / "peer.crt", dir / "foreign.key",  dir / "foreign.crt"};
+  return true;
+}
+
+// Beyond loopback a DICOM listener needs authentication, which DICOM's upper layer
+// does not have: TLS with certificates does. Only a peer whose certificate the CA
+// signed is heard; a plain connection and a foreign certificate are refused, and the
+// listener keeps running.
+TEST(Pacs, ListenerOverTlsHearsOnlyPeersWithACertificateOfItsCa) {
+  if (!fs::exists("/usr/bin/storescu") || !fs::exists("/usr/bin/openssl"))
+    GTEST_SKIP() << "no storescu or openssl (Debian packages dcmtk, openssl)";
+  const fs::path work = freshDir("pacs-tls");
+  TestPki pki;
+  ASSERT_TRUE(makeTestPki(work / "pki", pki)) << "openssl failed: " << (work / "pki" / "openssl.log");
+  const fs::path out = work / "in";
+  const std::string port = std::to_string(freePort());
+  const std::string tls = " --tls-key " + pki.key.string() + " --tls-cert " + pki.cert.string() + " --tls-ca " +
+                          pki.ca.string();
+
+  // Beyond loopback without TLS, and a key others may read: refused before listening.
+  CommandResult r = runCarmd("pacs listen --allow-remote --port " + port + " --out " + out.string());
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--allow-remote needs TLS"), std::string::npos) << r.output;
+  fs::permissions(pki.key, fs::perms::group_read, fs::perm_options::add);
+  r = runCarmd("pacs listen --port " + port + " --out " + out.string() + tls);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--tls-key " + pki.key.string()), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("chmod 600"), std::string::npos) << r.output;
+  fs::permissions(pki.key, fs::perms::group_read, fs::perm_options::remove);
+
+  DaemonProcess listener({"pacs", "listen", "--port", port, "--out", out.string(), "--tls-key", pki.key.string(),
+                          "--tls-cert", pki.cert.string(), "--tls-ca", pki.ca.string()},
+                         work / "listen.log");
+  ASSERT_TRUE(listener.waitForLog("listening on port .*TLS with peer certificates", kWait)) << listener.log();
+  const auto storescu = [&](const std::string& tls_args) {
+    const std::string cmd = "storescu -xs -aet PEER -aec CARMD " + tls_args + " 127.0.0.1 " + port + " " +
+                            kXa.string() + " >> " + (work / "storescu.log").string() + " 2>&1";
+    return std::system(cmd.c_str());
+  };
+  const auto stored = [&] {
+    std::size_t n = 0;
+    if (fs::exists(out))
+      for (const auto& e : fs::directory_iterator(out)) n += e.path().extension() == ".dcm";
+    return n;
+  };
+
+  EXPECT_NE(storescu(""), 0) << "a plain association to a TLS listener";
+  EXPECT_NE(storescu("+tls " + pki.foreign_key.string() + " " + pki.foreign_cert.string() + " +cf " +
+                     pki.ca.string()),
+            0)
+      << "a certificate of another CA";
+  EXPECT_NE(storescu("+tla +cf " + pki.ca.string()), 0) << "TLS without a certificate";
+  EXPECT_EQ(stored(), 0u);
+  EXPECT_FALSE(listener.exited()) << listener.log();
+
+  // The peer with a certificate of the CA: stored as it came.
+  ASSERT_EQ(storescu("+tls " + pki.peer_key.string() + " " + pki.peer_cert.string() + " +cf " + pki.ca.string()), 0)
+      << std::ifstream(work / "storescu.log").rdbuf();
+  ASSERT_TRUE(listener.waitForLog("stored \\S+\\.dcm from PEER", kWait)) << listener.log();
+  EXPECT_EQ(stored(), 1u);
+  EXPECT_EQ(listener.terminate(), 0) << listener.log();
+  EXPECT_NE(listener.log().find("1 stored, 0 objects refused, 3 associations refused"), std::string::npos)
+      << listener.log();
+  for (const char* why : {"certificate verify failed", "peer did not return a certificate"})
+    EXPECT_NE(listener.log().find(std::string("association refused: TLS error: ") + why), std::string::npos)
+        << listener.log();
+}
+
 TEST(Pacs, BadPeerAndRecordingAreInputErrors) {
   const fs::path dir = freshDir("pacs-bad");
   fs::create_directories(dir);
