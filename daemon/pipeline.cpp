@@ -186,11 +186,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   if (options.record_dir) {
     recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite, config.record);
     const Recorder* r = recorder.get();
-    p.devices.push_back({"recording", [r] { return r->status(); }, [r] {
-                           const RecordCounters c = r->counters();
-                           return nlohmann::json{{"recorded", c.recorded}, {"unrecorded", c.unrecorded},
-                                                 {"pngs", c.pngs}, {"png_failures", c.png_failures}};
-                         }});
+    p.devices.push_back({"recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
   }
   // The recorder's report goes before the recorder does (the pipeline outlives this run).
   struct DropRecordingReport {

@@ -124,12 +124,9 @@ void Recorder::finish(nlohmann::json summary) {
     ::close(jsonl_fd_);
     jsonl_fd_ = -1;
   }
-  const RecordCounters c = counters();
   const DeviceStatus st = status();
-  summary["recording"] = {{"recorded", c.recorded},       {"unrecorded", c.unrecorded},
-                          {"pngs", c.pngs},               {"png_failures", c.png_failures},
-                          {"png_every", options_.png_every}, {"losses", st.losses},
-                          {"last_error", st.last_error}};
+  nlohmann::json& recording = summary["recording"] = countersJson();
+  recording.update({{"png_every", options_.png_every}, {"losses", st.losses}, {"last_error", st.last_error}});
   const auto tmp = dir_ / "summary.json.tmp";
   {
     std::ofstream out(tmp, std::ios::trunc);
@@ -142,6 +139,11 @@ void Recorder::finish(nlohmann::json summary) {
   }
   std::filesystem::rename(tmp, dir_ / "summary.json");
   cell_.set(DeviceState::Stopped);
+}
+
+nlohmann::json Recorder::countersJson() const {
+  const RecordCounters c = counters();
+  return {{"recorded", c.recorded}, {"unrecorded", c.unrecorded}, {"pngs", c.pngs}, {"png_failures", c.png_failures}};
 }
 
 std::uint64_t Recorder::written() const {

@@ -58,6 +58,8 @@ class Recorder {
   void finish(nlohmann::json summary);
   std::uint64_t written() const;  // records written
   RecordCounters counters() const;
+  // The counters as the device report and summary.json's "recording" show them.
+  nlohmann::json countersJson() const;
   DeviceStatus status() const { return cell_.snapshot(); }
   const std::filesystem::path& dir() const { return dir_; }
 

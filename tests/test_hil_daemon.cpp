@@ -54,24 +54,6 @@ void bringLoopbackUp() {
   close(fd);
 }
 
-// Whether a datagram arrives on 127.0.0.1:`port` within `limit` (a sender is up).
-// The socket is closed again before the daemon binds the port.
-bool datagramArrives(std::uint16_t port, std::chrono::seconds limit) {
-  const int fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) return false;
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(port);
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  bool got = false;
-  if (bind(fd, reinterpret_cast<const sockaddr*>(&a), sizeof a) == 0) {
-    pollfd p{fd, POLLIN, 0};
-    got = poll(&p, 1, static_cast<int>(std::chrono::milliseconds(limit).count())) == 1;
-  }
-  close(fd);
-  return got;
-}
-
 // Whether datagrams from `senders` different senders (source ports) arrive on
 // 127.0.0.1:`port` within `limit`: every sender of a test is up before the daemon binds.
 // The socket is closed again before the daemon binds the port.
@@ -99,6 +81,12 @@ bool datagramsFromSendersArrive(std::uint16_t port, std::size_t senders, std::ch
   }
   close(fd);
   return seen.size() >= senders;
+}
+
+// Whether a datagram arrives on 127.0.0.1:`port` within `limit` (a sender is up).
+// The socket is closed again before the daemon binds the port.
+bool datagramArrives(std::uint16_t port, std::chrono::seconds limit) {
+  return datagramsFromSendersArrive(port, 1, limit);
 }
 
 // Whether a V4L2 node whose card is `card` offers a capture format within `limit`
