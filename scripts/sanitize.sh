@@ -20,7 +20,8 @@
 # Environment: CARMD_SANITIZE_CXX (compiler, default g++; clang++ works too),
 # CARMD_SANITIZE_BUILD_DIR (build dir), JOBS (build and ctest parallelism, default nproc),
 # CARMD_SHARED_DATA (the shared real data, passed to cmake when set),
-# CARMD_SANITIZE_NO_BUILD=1 (run ctest on the build dir as it is).
+# CARMD_SANITIZE_NO_BUILD=1 (run ctest on the build dir as it is), CARMD_SANITIZE_TARGETS
+# (the targets to build, space-separated; default: all, for TSan $tsan_targets).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -50,6 +51,10 @@ supp=$root/tests/sanitizers
 # status, the HTTP and OpenIGTLink servers, the simulated sources and the angulation
 # links (docs/trust.md lists them).
 tsan_tests='^(Worker|Mailbox|EventQueue|TimedHistory|DeviceStatusCell|Progress|RealTimePacer|RegistrationTracker|SimFrameSource|UdpAngulationLink|SerialAngulationLink|AngulationStreaming|HidMirrorSource|Http|Igtl|Service|SigintAndSigterm|SimulatedRun|Biplane)'
+
+# What TSan builds by default: carmd and the test programs holding $tsan_tests (a
+# whole build is not needed for them). ASan/UBSan build everything.
+tsan_targets='carmd carmd_unit_tests carmd_angulation_tests carmd_hid_tests carmd_igtl_tests carmd_igtl_e2e_tests igtl_receive_client carmd_e2e_tests'
 
 # Warnings are not errors here, even in CI: GCC's flow-based warnings
 # (-Wmaybe-uninitialized in libstdc++'s <regex>, for one) misfire on sanitizer-
@@ -82,7 +87,10 @@ export TSAN_OPTIONS="print_suppressions=0:halt_on_error=0:exitcode=66:second_dea
 start=$(date +%s)
 if [ "${CARMD_SANITIZE_NO_BUILD:-}" != 1 ]; then  # 1: run the tests of the build as it is
   cmake "${cmake_args[@]}" >/dev/null
-  cmake --build "$build" -j "$jobs"
+  targets=${CARMD_SANITIZE_TARGETS:-}
+  [ -z "$targets" ] && [ "$san" = thread ] && targets=$tsan_targets
+  # shellcheck disable=SC2086  # a list of target names
+  cmake --build "$build" -j "$jobs" ${targets:+--target $targets}
 fi
 built=$(date +%s)
 echo "sanitize.sh: $san build took $((built - start)) s"
