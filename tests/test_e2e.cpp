@@ -39,18 +39,26 @@ Eigen::Vector2d drawnCentroid(const CarmView& view, const Eigen::Vector3d& cente
 
 class SimulatedRun : public ::testing::Test {
  protected:
+  // The run every test reads. A failure here must fail each test: an assertion in
+  // SetUpTestSuite makes googletest report the suite's tests as skipped, which ctest
+  // counts as not failed.
   static void SetUpTestSuite() {
     dir_ = new fs::path(freshDir("e2e"));
     const auto r = runCarmd("run --sim --pacing step --frames 120 --record " + dir_->string());
-    ASSERT_EQ(r.exit_code, 0) << r.output;
+    if (r.exit_code != 0) {
+      setup_error_ = "the run exited with " + std::to_string(r.exit_code) + ":\n" + r.output;
+      return;
+    }
     const auto t = runCarmd("sim export --dir " + (*dir_ / "truth").string());
-    ASSERT_EQ(t.exit_code, 0) << t.output;
+    if (t.exit_code != 0) setup_error_ = "sim export exited with " + std::to_string(t.exit_code) + ":\n" + t.output;
   }
   static void TearDownTestSuite() {
     fs::remove_all(*dir_);
     delete dir_;
   }
+  void SetUp() override { ASSERT_TRUE(setup_error_.empty()) << setup_error_; }
   static fs::path* dir_;
+  static inline std::string setup_error_;
 };
 fs::path* SimulatedRun::dir_ = nullptr;
 
