@@ -84,6 +84,17 @@ export UBSAN_OPTIONS="$common:print_stacktrace=1:suppressions=$supp/ubsan.supp"
 export TSAN_OPTIONS="print_suppressions=0:halt_on_error=0:exitcode=66:second_deadlock_stack=1:suppressions=$supp/tsan.supp"
 [ -n "$symbolizer" ] && TSAN_OPTIONS+=":external_symbolizer_path=$symbolizer"
 
+# ASan: keep run-time loaded libraries mapped until exit (tests/sanitizers/keep_modules.c,
+# preloaded, uninstrumented), or LeakSanitizer reports what Mesa's unloaded GL driver
+# still holds as leaks of "<unknown module>".
+preload=
+if [[ "$san" == *address* ]]; then
+  mkdir -p "$build"
+  preload=$root/$build/keep_modules.so
+  cc -shared -fPIC -O2 -o "$preload" "$supp/keep_modules.c"
+  ASAN_OPTIONS+=":verify_asan_link_order=0"
+fi
+
 start=$(date +%s)
 if [ "${CARMD_SANITIZE_NO_BUILD:-}" != 1 ]; then  # 1: run the tests of the build as it is
   cmake "${cmake_args[@]}" >/dev/null
@@ -120,6 +131,7 @@ if [ "$san" = thread ]; then
 fi
 
 set +e
+[ -n "$preload" ] && export LD_PRELOAD=$preload${LD_PRELOAD:+:$LD_PRELOAD}
 "${run[@]}" ctest --test-dir "$build" --output-on-failure -j "$jobs" "$@"
 rc=$?
 set -e
