@@ -17,6 +17,7 @@
 #include <random>
 #include <set>
 #include <stdexcept>
+#include <string_view>
 #include <thread>
 
 #include <spdlog/spdlog.h>
@@ -508,7 +509,17 @@ nlohmann::json runSoak(const SoakOptions& options) {
   if (faults["recovery_ms_max"].get<double>() > options.max_recovery_ms || faults["not_recovered"].get<std::uint64_t>() > 0)
     failed.push_back("recovery");
   if (j.live_stale + j.live_corrupt + j.live_wrong > 0) failed.push_back("live on stale, corrupt or wrong geometry");
-  if (!base || rss_growth > options.max_rss_growth_mb) failed.push_back("memory growth");
+  // Under AddressSanitizer RSS is not the daemon's memory: its allocator keeps freed
+  // blocks in quarantine (up to 256 MB) to catch use after free, so RSS climbs for a
+  // while without a leak. Leaks are LeakSanitizer's to report there; growth is shown,
+  // not judged.
+#if defined(CARMD_SANITIZE_BUILD)
+  constexpr bool kJudgeRss = std::string_view(CARMD_SANITIZE_BUILD).find("address") == std::string_view::npos;
+#else
+  constexpr bool kJudgeRss = true;
+#endif
+  report["rss_mb"]["judged"] = kJudgeRss;
+  if (!base || (kJudgeRss && rss_growth > options.max_rss_growth_mb)) failed.push_back("memory growth");
   if (fd_growth > 0) failed.push_back("open files growth");
   if (!accounted) failed.push_back("frames not accounted for");
   if (schedule.empty()) failed.push_back("no faults (too short a soak)");
