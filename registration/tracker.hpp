@@ -142,18 +142,17 @@ class RegistrationTracker {
   };
   TrackedRegistration work(const Job& job);
   RegistrationRecord process(const Job& job, const Eigen::Matrix4d& start, double& refine_ms, int& views);
+  // Gives the pose drawn up for the machine pose (the worker thread's).
+  void restartShown(std::string reason);
 
   const VesselModel& model_;
   const Eigen::Matrix4d machine_pose_;
   TrackerParams params_;
 
   TrackedRegistration last_;  // the worker thread's own copy of what it published
-  // Gives the pose drawn up for the machine pose (the worker thread's).
-  void restartShown(std::string reason);
-
   int failures_in_a_row_ = 0;  // the worker thread's
   TimeNs restarted_for_ns_ = -1;  // the worker thread's: the restart request it has done
-  mutable std::mutex restart_mutex_;
+  std::mutex restart_mutex_;
   TimeNs restart_from_ns_ = -1;  // the newest request: frames captured from then on
   std::string restart_reason_;
   std::atomic<std::uint64_t> skipped_{0}, refined_{0}, accepted_{0}, failed_{0}, fall_backs_{0}, restarts_{0};
