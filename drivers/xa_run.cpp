@@ -65,6 +65,10 @@ class Attributes {
   std::optional<std::vector<double>> numbers(const DcmTagKey& key) const {
     DcmElement* elem = element(key);
     if (!elem) return std::nullopt;
+    // Bytes that hold no whole value of the VR (2 bytes of an FL): not absent, malformed.
+    if (elem->getVM() == 0)
+      fail(path_, label(key) + ": " + std::to_string(elem->getLength()) + " bytes hold no whole " +
+                      DcmVR(elem->getVR()).getVRName() + " value");
     std::vector<double> values;
     for (unsigned long n = 0; n < elem->getVM(); ++n) {
       OFString text;

@@ -18,6 +18,7 @@
 
 #include "drivers/xa_replay.hpp"
 #include "drivers/xa_run.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace carmd::drivers {
 namespace {
@@ -41,22 +42,9 @@ std::string errorOf(XaRun (*read)(const std::string&, const InputLimits&), const
   return {};
 }
 
-// A scratch folder removed at the end of the test.
-class TempDir {
- public:
-  TempDir()
-      : dir_(fs::temp_directory_path() / ("carmd_xa_" + std::to_string(::getpid()) + "_" + std::to_string(next_++))) {
-    fs::create_directories(dir_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(dir_, ec);
-  }
-  std::string path(const std::string& name) const { return (dir_ / name).string(); }
-
- private:
-  static inline int next_ = 0;
-  fs::path dir_;
+// Each test's own scratch folder.
+struct TempDir : test::TempDir {
+  TempDir() : test::TempDir("carmd_xa_") {}
 };
 
 // A copy of `source` with its dataset edited (pixel data stays compressed as it was).
@@ -440,6 +428,31 @@ TEST(XaBadInput, UnknownSpacingIsRefused) {
     ds.putAndInsertString(DCM_FieldOfViewDimensions, "200");
   });
   EXPECT_NE(errorOf(readXaRun, round).find("ROUND"), std::string::npos) << errorOf(readXaRun, round);
+}
+
+// Found by the xa_run fuzz target: Columns re-typed FL with its 2 bytes (VM 0) was read
+// as a value that was not there.
+TEST(XaBadInput, AnAttributeWhoseBytesHoldNoWholeValueIsNamed) {
+  const std::string source = phantom("IM8");
+  SKIP_UNLESS_PRESENT(source);
+  TempDir tmp;
+  const std::string file = editedCopy(tmp, source, "columns.dcm", [](DcmDataset&) {});
+  std::string bytes;
+  {
+    std::ifstream in(file, std::ios::binary);
+    bytes.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  }
+  const std::string columns("\x28\x00\x11\x00US\x02\x00", 8);  // (0028,0011) US, 2 bytes
+  const auto at = bytes.find(columns);
+  ASSERT_NE(at, std::string::npos);
+  bytes.replace(at + 4, 2, "FL");
+  std::ofstream(file, std::ios::binary | std::ios::trunc) << bytes;
+
+  for (auto read : {readXaRun, readXaFramesOnly}) {
+    const std::string error = errorOf(read, file);
+    EXPECT_NE(error.find("Columns (0028,0011)"), std::string::npos) << error;
+    EXPECT_NE(error.find("2 bytes hold no whole FL value"), std::string::npos) << error;
+  }
 }
 
 TEST(XaBadInput, NonXaModalityIsRefused) {
