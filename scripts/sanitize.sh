@@ -17,7 +17,8 @@
 # daemon that a test killed, or whose exit status a test did not look at, still fails
 # the run.
 #
-# Environment: CARMD_SANITIZE_CXX (compiler, default g++; clang++ works too),
+# Environment: CARMD_SANITIZE_CXX (compiler, default clang++-14; g++ works too, but its
+# sanitized build of carmd took 4x as long: 34 s against 14 s for drivers/pacs_queue.cpp),
 # CARMD_SANITIZE_BUILD_DIR (build dir), JOBS (build and ctest parallelism, default nproc),
 # CARMD_SHARED_DATA (the shared real data, passed to cmake when set),
 # CARMD_SANITIZE_NO_BUILD=1 (run ctest on the build dir as it is), CARMD_SANITIZE_TARGETS
@@ -43,8 +44,9 @@ case "$san" in
     ;;
 esac
 build=${CARMD_SANITIZE_BUILD_DIR:-$dir}
+case $build in /*) ;; *) build=$root/$build ;; esac
 jobs=${JOBS:-$(nproc)}
-cxx=${CARMD_SANITIZE_CXX:-g++}
+cxx=${CARMD_SANITIZE_CXX:-clang++-14}
 supp=$root/tests/sanitizers
 
 # The threaded tests TSan runs by default: the frame pipeline and its workers, device
@@ -59,7 +61,10 @@ tsan_targets='carmd carmd_unit_tests carmd_angulation_tests carmd_hid_tests carm
 # Warnings are not errors here, even in CI: GCC's flow-based warnings
 # (-Wmaybe-uninitialized in libstdc++'s <regex>, for one) misfire on sanitizer-
 # instrumented code; the product build (scripts/build.sh) is where they are errors.
-cmake_args=(-S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCARMD_SANITIZE="$san")
+# -O2 as the product, with line tables only (-g1): a report's stack names files and lines,
+# and the build is smaller and faster than with full debug information.
+cmake_args=(-S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCARMD_SANITIZE="$san"
+            "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O2 -g1 -DNDEBUG")
 [ -n "${CARMD_SHARED_DATA:-}" ] && cmake_args+=(-DCARMD_SHARED_DATA="$CARMD_SHARED_DATA")
 command -v ccache >/dev/null && cmake_args+=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 # A build dir configured with another compiler cannot be switched in place.
@@ -83,6 +88,9 @@ export UBSAN_OPTIONS="$common:print_stacktrace=1:suppressions=$supp/ubsan.supp"
 # TSan: report every race of a run (not just the first), fail at exit with 66.
 export TSAN_OPTIONS="print_suppressions=0:halt_on_error=0:exitcode=66:second_deadlock_stack=1:suppressions=$supp/tsan.supp"
 [ -n "$symbolizer" ] && TSAN_OPTIONS+=":external_symbolizer_path=$symbolizer"
+# Each build reads only its own: TSan's runtime also takes UBSAN_OPTIONS (their common
+# flags: exitcode, log_path), which would make its reports exit with 86 into ubsan.*.
+if [ "$san" = thread ]; then unset ASAN_OPTIONS LSAN_OPTIONS UBSAN_OPTIONS; else unset TSAN_OPTIONS; fi
 
 # ASan: keep run-time loaded libraries mapped until exit (tests/sanitizers/keep_modules.c,
 # preloaded, uninstrumented), or LeakSanitizer reports what Mesa's unloaded GL driver
@@ -90,9 +98,16 @@ export TSAN_OPTIONS="print_suppressions=0:halt_on_error=0:exitcode=66:second_dea
 preload=
 if [[ "$san" == *address* ]]; then
   mkdir -p "$build"
-  preload=$root/$build/keep_modules.so
+  preload=$build/keep_modules.so
   cc -shared -fPIC -O2 -o "$preload" "$supp/keep_modules.c"
   ASAN_OPTIONS+=":verify_asan_link_order=0"
+fi
+# TSan: OpenCV's parallel loops on the calling thread (tests/sanitizers/opencv_serial.cpp,
+# preloaded, uninstrumented): TSan cannot see oneTBB's joins.
+if [ "$san" = thread ]; then
+  mkdir -p "$build"
+  preload=$build/opencv_serial.so
+  c++ -shared -fPIC -O2 -std=c++17 -I/usr/include/opencv4 -Wl,--no-undefined -o "$preload" "$supp/opencv_serial.cpp"
 fi
 
 start=$(date +%s)
@@ -107,12 +122,15 @@ built=$(date +%s)
 echo "sanitize.sh: $san build took $((built - start)) s"
 
 # Reports of the test run, one file per reporting process (<exe>.<pid>).
-reports=$root/$build/sanitizer-reports
+reports=$build/sanitizer-reports
 rm -rf "$reports"
 mkdir -p "$reports"
-ASAN_OPTIONS+=":log_path=$reports/asan:log_exe_name=1"
-UBSAN_OPTIONS+=":log_path=$reports/ubsan:log_exe_name=1"
-TSAN_OPTIONS+=":log_path=$reports/tsan:log_exe_name=1"
+if [ "$san" = thread ]; then
+  TSAN_OPTIONS+=":log_path=$reports/tsan:log_exe_name=1"
+else
+  ASAN_OPTIONS+=":log_path=$reports/asan:log_exe_name=1"
+  UBSAN_OPTIONS+=":log_path=$reports/ubsan:log_exe_name=1"
+fi
 
 if [ $# -eq 0 ]; then
   if [ "$san" = thread ]; then

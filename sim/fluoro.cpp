@@ -97,7 +97,8 @@ double noisyCount(Rng& rng, double expected, double electronic_sigma) {
   if (expected >= Rng::kPoissonNormalFrom) {
     return expected + std::sqrt(expected + electronic_sigma * electronic_sigma) * rng.normal();
   }
-  return static_cast<double>(rng.poisson(expected)) + electronic_sigma * rng.normal();
+  const double quanta = static_cast<double>(rng.poisson(expected));  // drawn first, on every compiler
+  return quanta + electronic_sigma * rng.normal();
 }
 
 }  // namespace

@@ -18,7 +18,13 @@ constexpr double kCatheterBendMm = 15.0;
 
 Vector3d randomUnit(Rng& rng) {
   for (;;) {
-    const Vector3d v(rng.normal(), rng.normal(), rng.normal());
+    // One draw per statement: a compiler may evaluate a call's arguments in any order, and
+    // the cases must be the same with every compiler (z first is what GCC did with the
+    // three as arguments, so the seeds keep their cases).
+    const double z = rng.normal();
+    const double y = rng.normal();
+    const double x = rng.normal();
+    const Vector3d v(x, y, z);
     if (v.norm() > 1e-9) return v.normalized();
   }
 }

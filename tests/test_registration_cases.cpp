@@ -279,20 +279,19 @@ TEST(RegistrationCases, PerturbationsHitTheRequestedInitialError) {
 const std::string kShared = CARMD_SHARED_DATA;
 bool haveXaPhantom() { return std::filesystem::exists(kShared + "/xa-phantom/IM8.dcm"); }
 
-const nlohmann::json& quickBench() {
-  static const nlohmann::json report = [] {
-    BenchRegisterOptions o;
-    o.quick = true;
-    o.shared_data_dir = kShared;
-    const nlohmann::json r = benchRegister(o);
-    std::cout << benchRegisterTable(r);
-    return r;
-  }();
-  return report;
+nlohmann::json quickBench() {
+  BenchRegisterOptions o;
+  o.quick = true;
+  o.shared_data_dir = kShared;
+  nlohmann::json r = benchRegister(o);
+  std::cout << benchRegisterTable(r);
+  return r;
 }
 
-TEST(BenchRegister, QuickRunReportsEveryField) {
-  const nlohmann::json& r = quickBench();
+// One test, so that the quick bench runs once (ctest runs every test in a process of its
+// own: 30 s here, minutes under the sanitizers).
+TEST(BenchRegister, QuickRunReportsEveryFieldAndRecoversSmallStartsOnCleanFrames) {
+  const nlohmann::json r = quickBench();
   for (const char* key : {"benchmark", "reference", "quick", "seed", "simulated", "real_phantom", "targets", "peer",
                           "peer_note", "total_ms"})
     EXPECT_TRUE(r.contains(key)) << key;
@@ -335,10 +334,9 @@ TEST(BenchRegister, QuickRunReportsEveryField) {
     EXPECT_EQ(r["real_phantom"]["single_view"].size(), 4u);
     EXPECT_EQ(r["real_phantom"]["leave_one_out"].size(), 4u);
   }
-}
 
-TEST(BenchRegister, QuickRunRecoversSmallStartsOnCleanFrames) {
-  const nlohmann::json& clean = quickBench()["simulated"]["conditions"][0];
+  // And what it reports holds.
+  const nlohmann::json& clean = r["simulated"]["conditions"][0];
   ASSERT_EQ(clean["name"], "clean");
   // Starts within 4 mm mTRE on noise-free frames: every one must come back within 2 mm.
   for (int b = 0; b < 2; ++b) EXPECT_EQ(clean["bins"][b]["success_rate"].get<double>(), 1.0) << "bin " << b;

@@ -401,9 +401,9 @@ std::string nrrdHeader(const std::map<std::string, std::string>& changes) {
     if (it != changes.end() && it->second.empty()) continue;  // dropped
     text += field + ": " + (it != changes.end() ? it->second : value) + "\n";
   }
-  for (const auto& [field, value] : changes) {  // added
-    if (std::none_of(kNrrdFields.begin(), kNrrdFields.end(), [&](const auto& f) { return f.first == field; }))
-      text += field + ": " + value + "\n";
+  for (const auto& change : changes) {  // added (a pair, not a binding: clang 14 cannot capture bindings)
+    if (std::none_of(kNrrdFields.begin(), kNrrdFields.end(), [&](const auto& f) { return f.first == change.first; }))
+      text += change.first + ": " + change.second + "\n";
   }
   return text + "\n";
 }
