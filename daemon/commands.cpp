@@ -18,6 +18,8 @@
 #include "daemon/register.hpp"
 #include "drivers/angulation_sender.hpp"
 #include "drivers/device_inventory.hpp"
+#include "drivers/angulation_track.hpp"
+#include "drivers/video_file.hpp"
 #include "drivers/xa_run.hpp"
 #include "registration/vessel_model_io.hpp"
 #include "registration/vtk_centerlines.hpp"
@@ -100,6 +102,24 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
   replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
   Surfaces surfaces(replay.run.config);
   replay.run.live = &surfaces.live;
+  const bool video = std::any_of(dicom_paths.begin(), dicom_paths.end(), drivers::isVideoFileName);
+  if (video) {
+    if (dicom_paths.size() != 1) throw UsageError("replay: one video file at a time (biplane video is not read)");
+    if (!pose_path)
+      throw UsageError("replay: " + dicom_paths[0] + " is a video: give the model's pose with --pose (e.g. from " +
+                       "carmd register --json on a DICOM run of the same session); carmd does not register on video");
+    VideoReplayOptions v;
+    v.path = dicom_paths[0];
+    v.track_path = flags.angulation_track;
+    if (flags.crop) v.crop = drivers::parseVideoCrop(*flags.crop, "--crop");
+    for (double mm : flags.pixel_spacing_mm)
+      if (!(mm >= 1e-3 && mm <= 10)) throw UsageError("replay: --pixel-spacing " + std::to_string(mm) + " mm is outside 0.001..10");
+    if (flags.pixel_spacing_mm.size() == 1) v.pixel_spacing_mm = std::array{flags.pixel_spacing_mm[0], flags.pixel_spacing_mm[0]};
+    if (flags.pixel_spacing_mm.size() == 2) v.pixel_spacing_mm = std::array{flags.pixel_spacing_mm[0], flags.pixel_spacing_mm[1]};
+    replay.video = v;
+  } else if (flags.angulation_track || flags.crop || !flags.pixel_spacing_mm.empty()) {
+    throw UsageError("replay: --angulation, --crop and --pixel-spacing are for video files; a DICOM run has its own");
+  }
   replay.dicom_paths = dicom_paths;
   replay.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) replay.run.volume = readVolume(*flags.volume_path, replay.run.config.limits);
@@ -229,6 +249,36 @@ int commandRender(const RenderFlags& f) {
                        {"gl_renderer", context->info().gl_renderer},
                        {"out", f.out_path}};
   std::cout << report.dump(2) << "\n";
+  return 0;
+}
+
+int commandXaToVideo(const std::string& path, const std::string& video_path,
+                     const std::optional<std::string>& track_path) {
+  const drivers::XaRun run = track_path ? drivers::readXaRun(path) : drivers::readXaFramesOnly(path);
+  const GreyImage& first = run.frames.front();
+  drivers::VideoWriter writer(video_path, first.width, first.height, first.bits);
+  std::vector<drivers::TrackSample> track;
+  for (std::size_t i = 0; i < run.frames.size(); ++i) {
+    // Matroska keeps milliseconds: the track's sample sits at its frame's stored time,
+    // so the frame finds it as the sample valid at its capture.
+    const TimeNs t = (run.frame_offsets_ns[i] + kNsPerMs / 2) / kNsPerMs * kNsPerMs;
+    writer.write(run.frames[i], t);
+    if (track_path) {
+      drivers::TrackSample s{t, run.angulation[i]};
+      s.angulation.table_mm = Eigen::Vector3d::Zero();  // the run's own table position is the pose's reference
+      track.push_back(s);
+    }
+  }
+  writer.close();
+  if (track_path) drivers::writeAngulationTrack(*track_path, track);
+  const json out = {{"video", video_path},
+                    {"track", track_path ? json(*track_path) : json(nullptr)},
+                    {"frames", run.frames.size()},
+                    {"width", first.width},
+                    {"height", first.height},
+                    {"bits", first.bits},
+                    {"pixel_spacing_mm", {run.detector.spacing_col_mm, run.detector.spacing_row_mm}}};
+  std::cout << out.dump(2) << "\n";
   return 0;
 }
 

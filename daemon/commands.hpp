@@ -30,6 +30,10 @@ struct RunFlags {
   std::optional<double> primary_deg;
   std::optional<double> secondary_deg;
   std::vector<std::string> sets;
+  // carmd replay of a video file
+  std::optional<std::string> angulation_track;
+  std::optional<std::string> crop;
+  std::vector<double> pixel_spacing_mm;  // one value, or [between columns, between rows]
 };
 
 struct RenderFlags {
@@ -66,6 +70,10 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop);
 int commandConfig(const std::optional<std::string>& check_path);
 int commandDevices(bool json);
 int commandRender(const RenderFlags& flags);
+// The frames of an XA run as a lossless video (FFV1 in Matroska) and, with `track_path`,
+// its angulation as the track `carmd replay VIDEO --angulation` reads.
+int commandXaToVideo(const std::string& path, const std::string& video_path,
+                     const std::optional<std::string>& track_path);
 int commandXaInfo(const std::string& path, bool frames_only);
 int commandGeometry(const GeometryFlags& flags);
 int commandSimExport(const ExportFlags& flags);

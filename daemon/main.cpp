@@ -170,6 +170,13 @@ int main(int argc, char** argv) {
   auto* xa_info_cmd = xa_cmd->add_subcommand("info", "Frames, timing and C-arm geometry of an XA file, as JSON");
   xa_info_cmd->add_option("file", xa_path, "DICOM XA file")->required();
   xa_info_cmd->add_flag("--frames-only", xa_frames_only, "Decode frames and timing without requiring geometry");
+  std::string xa_video_out;
+  std::optional<std::string> xa_track_out;
+  auto* xa_video_cmd = xa_cmd->add_subcommand(
+      "to-video", "The run's frames as a lossless video (FFV1 in Matroska), its angulation as a track");
+  xa_video_cmd->add_option("file", xa_path, "DICOM XA file")->required()->check(CLI::ExistingFile);
+  xa_video_cmd->add_option("video", xa_video_out, "Output video (.mkv)")->required();
+  xa_video_cmd->add_option("--track", xa_track_out, "Also write the angulation track (JSON lines) here");
 
   // carmd register
   RegisterOptions reg;
@@ -187,8 +194,10 @@ int main(int argc, char** argv) {
   RunFlags replay_flags;
   std::vector<std::string> replay_files;
   std::optional<std::string> replay_pose;
-  auto* replay_cmd = app.add_subcommand("replay", "Run the whole pipeline on a recorded DICOM XA run");
-  replay_cmd->add_option("files", replay_files, "DICOM XA run; two: a biplane pair (plane A, plane B), paired by time")
+  auto* replay_cmd = app.add_subcommand("replay", "Run the whole pipeline on a recorded DICOM XA run or video file");
+  replay_cmd->add_option("files", replay_files,
+                         "DICOM XA run; two: a biplane pair (plane A, plane B), paired by time; or one video file "
+                         "(.mkv .mp4 .avi .mov .webm: needs --pose, takes --angulation)")
       ->required()
       ->expected(1, 2)
       ->check(CLI::ExistingFile);
@@ -198,6 +207,14 @@ int main(int argc, char** argv) {
   replay_cmd->add_option("--pose", replay_pose, "Start pose (JSON \"pose\", e.g. from carmd register --json); "
                                                 "default: register on the run first")
       ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--angulation", replay_flags.angulation_track,
+                         "A video's C-arm angulation track (JSON lines, README); without it the overlay is never live")
+      ->check(CLI::ExistingFile);
+  replay_cmd->add_option("--crop", replay_flags.crop, "X,Y,W,H: the part of a video's picture that is the X-ray image");
+  replay_cmd->add_option("--pixel-spacing", replay_flags.pixel_spacing_mm,
+                         "A video's detector pixel spacing in mm: one value, or between columns and between rows "
+                         "(default: the configured [detector]'s)")
+      ->expected(1, 2);
   replay_cmd->add_option("--volume", replay_flags.volume_path, "Volume for the 3D layer (default: CPU centerlines)")
       ->check(CLI::ExistingFile);
   replay_cmd->add_option("--config", replay_flags.config_path, "TOML file over the embedded default")
@@ -302,6 +319,7 @@ int main(int argc, char** argv) {
     if (*devices_cmd) return commandDevices(devices_json);
     if (*render_cmd) return commandRender(render);
     if (*xa_info_cmd) return commandXaInfo(xa_path, xa_frames_only);
+    if (*xa_video_cmd) return commandXaToVideo(xa_path, xa_video_out, xa_track_out);
     if (*geo_cmd) return commandGeometry(geo);
     if (*replay_cmd) {
       installSignalHandlers();

@@ -3,6 +3,7 @@
 // sources and sinks through PipelineBuilder and run the one frame loop
 // (pipeline.cpp): sources (one thread each) -> mailboxes -> compositor -> sinks.
 #include <Eigen/Core>
+#include <array>
 #include <atomic>
 #include <optional>
 #include <string>
@@ -11,6 +12,7 @@
 #include "core/vessel_model.hpp"
 #include "core/volume.hpp"
 #include "daemon/config.hpp"
+#include "drivers/video_file.hpp"
 #include "drivers/xa_run.hpp"
 #include "sim/scenario.hpp"
 
@@ -42,9 +44,18 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop);
 // times (or stepped), its per-frame angulation, the model registered from `pose`
 // and tracked per frame, the scripted mirror input. run.frames = 0 plays the run
 // once. Two runs are a biplane pair (planes A and B, paired by time: pairRuns).
+// A video file (grabber capture, screen recording) replayed instead of DICOM runs.
+struct VideoReplayOptions {
+  std::string path;
+  std::optional<std::string> track_path;  // angulation track (JSON lines); none: never live
+  std::optional<drivers::VideoCrop> crop;
+  std::optional<std::array<double, 2>> pixel_spacing_mm;  // [between columns, between rows]; default [detector]'s
+};
+
 struct ReplayOptions {
   RunOptions run;
   std::vector<std::string> dicom_paths;  // plane A's run, then plane B's
+  std::optional<VideoReplayOptions> video;  // instead of dicom_paths
   std::optional<VesselModel> model;
   Eigen::Matrix4d pose = Eigen::Matrix4d::Identity();  // model -> patient at the start
   std::string pose_source = "identity";                 // where `pose` came from (summary)

@@ -16,6 +16,7 @@
 #include "drivers/angulation_link.hpp"
 #include "drivers/hid_source.hpp"
 #include "drivers/v4l2_capture.hpp"
+#include "drivers/video_replay.hpp"
 #include "drivers/xa_replay.hpp"
 #include "sim/faults.hpp"
 #include "sim/scenario.hpp"
@@ -236,7 +237,70 @@ int runDevices(const RunOptions& options, const std::atomic<bool>& stop) {
   return runPipeline(options, pipeline, stop);
 }
 
+namespace {
+
+// A video file and its angulation track (or none: never live), as a grabber and a
+// C-arm interface. The detector is the video's picture (after the crop) with the
+// given pixel spacing, else the configured detector's.
+int runVideoReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  RunOptions options = replay.run;
+  const VideoReplayOptions& video = *replay.video;
+  if (!replay.model) throw UsageError("replay: a --model is needed (the recording has no 3D model)");
+  PipelineBuilder build(options);
+  Config& config = options.config;
+  build.pacing(config.run.pacing == Pacing::Step);
+  auto source = std::make_unique<drivers::VideoReplayFrameSource>(video.path, video.crop, build.pacer(),
+                                                                  static_cast<std::uint64_t>(config.run.frames));
+  const drivers::VideoInfo info = source->info();
+  const std::vector<TimeNs> offsets = source->frameOffsets();
+  const std::array<double, 2> spacing = video.pixel_spacing_mm.value_or(
+      std::array{config.detector.spacing_col_mm, config.detector.spacing_row_mm});
+  config.detector = Detector{info.width, info.height, spacing[0], spacing[1], (info.width - 1) / 2.0,
+                             (info.height - 1) / 2.0};
+  config.sim.fluoro.bits = info.bits;
+  if (replay.table_reference)
+    spdlog::warn("replay {}: the pose was fitted at a recorded table position, which a video does not have: the "
+                 "track's table_mm is taken as the table's move from there", video.path);
+  build.world(*replay.model, replay.pose);
+  if (config.overlay.renderer == OverlayRenderer::Gl && options.volume) build.renderer(*options.volume, true);
+  build.frames(build.reported<Frame>("capture", "replay of " + video.path, "frames", std::move(source)),
+               [offsets](std::uint64_t k) { return drivers::replayTime(offsets, k); });
+  std::string angulation = "none: no --angulation track, so the overlay is never live";
+  if (video.track_path) {
+    std::vector<drivers::TrackSample> track = drivers::readAngulationTrack(*video.track_path);
+    angulation = *video.track_path + " (" + std::to_string(track.size()) + " samples)";
+    build.angulation(build.reported<Timed<Angulation>>(
+        "angulation", "track " + *video.track_path, "samples",
+        std::make_unique<drivers::TrackReplayAngulationSource>(*video.track_path, std::move(track), build.pacer())));
+  } else {
+    spdlog::warn("replay {}: no --angulation track: the overlay is never live (no angulation)", video.path);
+    build.angulation(std::make_unique<IdleSource<Timed<Angulation>>>("no angulation track"));
+  }
+  char spacing_text[96];
+  std::snprintf(spacing_text, sizeof spacing_text, "%.4g x %.4g mm (%s)", spacing[0], spacing[1],
+                video.pixel_spacing_mm ? "--pixel-spacing" : "the configured [detector]");
+  nlohmann::json about = {{"source", "replay"},
+                          {"file", std::filesystem::absolute(video.path).string()},
+                          {"video", {{"codec", info.codec}, {"pixel_format", info.pixel_format},
+                                     {"bits", info.bits}, {"width", info.width}, {"height", info.height}}},
+                          {"run_frames", offsets.size()},
+                          {"angulation", angulation},
+                          {"pixel_spacing", spacing_text},
+                          {"start_pose", replay.pose_source},
+                          {"soi", replay.model->spots_of_interest.empty() ? "model centroid" : "model spot"},
+                          {"renderer", config.overlay.renderer == OverlayRenderer::Gl && options.volume ? "gl" : "cpu"}};
+  if (video.crop)
+    about["crop"] = {video.crop->x, video.crop->y, video.crop->width, video.crop->height};
+  build.scriptedInputs();
+  build.summary(about);
+  Pipeline pipeline = build.build();
+  return runPipeline(options, pipeline, stop);
+}
+
+}  // namespace
+
 int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  if (replay.video) return runVideoReplay(replay, stop);
   RunOptions options = replay.run;
   if (replay.dicom_paths.empty() || replay.dicom_paths.size() > 2)
     throw UsageError("replay: give one XA run, or two (a biplane pair: plane A, plane B)");

@@ -11,6 +11,12 @@ add_library(carmd_drivers
   dicom_pixels.cpp
   xa_run.cpp
   xa_replay.cpp
+  replay_time.cpp
+  # Video files through FFmpeg (read any codec, write FFV1 in Matroska) and their
+  # angulation tracks (JSON lines), replayed as a grabber and a C-arm interface.
+  video_file.cpp
+  angulation_track.cpp
+  video_replay.cpp
   # 3D volumes from files (drivers/volume_io.hpp): one reader per format.
   volume_io.cpp
   volume_common.cpp
@@ -45,6 +51,6 @@ add_library(carmd_drivers
 # zlib computes the angulation protocol's CRC-32.
 target_link_libraries(carmd_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json
                                     PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB DCMTK::DCMTK ${OpenCV_LIBS} ZLIB::ZLIB spdlog::spdlog
-                                            ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY} OpenSSL::Crypto)
+                                            ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY} OpenSSL::Crypto PkgConfig::FFMPEG)
 target_include_directories(carmd_drivers SYSTEM PRIVATE ${CARMD_NIFTI_INCLUDE_DIR})
 

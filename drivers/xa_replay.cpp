@@ -6,15 +6,6 @@
 
 namespace carmd::drivers {
 
-TimeNs replayTime(const XaRun& run, std::uint64_t k) {
-  const std::uint64_t n = run.frames.size();
-  if (n == 0) return 0;
-  const TimeNs last = run.frame_offsets_ns.empty() ? 0 : run.frame_offsets_ns.back();
-  const TimeNs interval = n > 1 ? last / static_cast<TimeNs>(n - 1) : kNsPerS / 15;
-  const TimeNs loop_length = last + interval;
-  return static_cast<TimeNs>(k / n) * loop_length + run.frame_offsets_ns[k % n];
-}
-
 RunPairing pairRuns(const XaRun& a, const XaRun& b) {
   auto length_s = [](const XaRun& r) {
     return r.frame_offsets_ns.empty() ? 0.0 : static_cast<double>(r.frame_offsets_ns.back()) / kNsPerS;
@@ -62,7 +53,7 @@ std::optional<Timed<Angulation>> XaReplayAngulationSource::next() {
     finish();
     return std::nullopt;
   }
-  const TimeNs t = pacer_.origin() + std::max<TimeNs>(0, offset_ns_ + replayTime(*run_, k_) - kLeadNs);
+  const TimeNs t = pacer_.origin() + std::max<TimeNs>(0, offset_ns_ + replayTime(*run_, k_) - kAngulationLeadNs);
   if (!pacer_.waitUntil(t)) {
     finish();
     return std::nullopt;

@@ -11,13 +11,13 @@
 #include "core/mailbox.hpp"
 #include "core/pacer.hpp"
 #include "core/source.hpp"
+#include "drivers/replay_time.hpp"
 #include "drivers/xa_run.hpp"
 
 namespace carmd::drivers {
 
-// When frame k of `loop` plays, relative to the pacer's origin: the recorded
-// offsets, looped with one frame interval between the last frame and the next loop.
-TimeNs replayTime(const XaRun& run, std::uint64_t k);
+// replayTime of the run's frames.
+inline TimeNs replayTime(const XaRun& run, std::uint64_t k) { return replayTime(run.frame_offsets_ns, k); }
 
 // How the two runs of a biplane pair line up in time: plane B's first frame plays
 // b_after_a_ns after plane A's (negative: before). From the acquisition start times
@@ -48,9 +48,8 @@ class XaReplayFrameSource final : public Source<Frame>, private PacedSource {
 
 class XaReplayAngulationSource final : public Source<Timed<Angulation>>, private PacedSource {
  public:
-  // Each frame's angulation is published this long before the frame, so a
-  // consumer that reads the sample valid at capture time finds it.
-  static constexpr TimeNs kLeadNs = 1'000'000;
+  // Each frame's angulation is published kAngulationLeadNs before the frame (and
+  // stamped then), so a consumer that reads the sample valid at capture time finds it.
   XaReplayAngulationSource(std::shared_ptr<const XaRun> run, Pacer& pacer, std::uint64_t frames = 0,
                            TimeNs offset_ns = 0);
   std::string name() const override { return "xa-replay-angulation:" + run_->path; }

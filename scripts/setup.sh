@@ -26,6 +26,8 @@ packages=(
   systemd dpkg-dev file
   # DICOM; zlib for MetaImage/NRRD/NIfTI compressed volumes
   libdcmtk-dev zlib1g-dev
+  # video files: FFmpeg's libraries read captures and write lossless FFV1 recordings
+  libavformat-dev libavcodec-dev libavutil-dev libswscale-dev
   # the PACS tests: a real PACS (Orthanc, started by the test on loopback) and DCMTK's
   # command-line tools (storescu feeds carmd's C-STORE listener)
   orthanc dcmtk

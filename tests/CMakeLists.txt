@@ -12,6 +12,7 @@ add_executable(carmd_unit_tests
   test_volume_io.cpp
   test_compositing.cpp
   test_xa_run.cpp
+  test_video.cpp
   test_vtk_centerlines.cpp
   test_refine.cpp
   test_worker.cpp
@@ -19,7 +20,7 @@ add_executable(carmd_unit_tests
   test_progress.cpp
 )
 target_link_libraries(carmd_unit_tests PRIVATE carmd_core carmd_sim carmd_render carmd_drivers carmd_registration GTest::gtest_main ${OpenCV_LIBS}
-                                               ZLIB::ZLIB DCMTK::DCMTK)
+                                               ZLIB::ZLIB DCMTK::DCMTK PkgConfig::FFMPEG)
 target_compile_definitions(carmd_unit_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_unit_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
 
@@ -33,7 +34,7 @@ gtest_discover_tests(carmd_config_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS u
 # targets' own harness code (built here without libFuzzer), and the hand-written seeds.
 set(CARMD_FUZZ_HARNESSES angulation_serial angulation_udp hid_descriptor hid_recording config xa_run
     volume_metaimage volume_nrrd volume_nifti volume_dicom vtk_legacy vtk_xml igtl http_settings http_mirror
-    pacs_received support)
+    pacs_received angulation_track support)
 list(TRANSFORM CARMD_FUZZ_HARNESSES REPLACE "(.+)" "${PROJECT_SOURCE_DIR}/fuzz/fuzz_\\1.cpp")
 add_executable(carmd_fuzz_regression_tests test_fuzz_regressions.cpp ${CARMD_FUZZ_HARNESSES})
 target_link_libraries(carmd_fuzz_regression_tests PRIVATE carmd_daemon DCMTK::DCMTK GTest::gtest_main)

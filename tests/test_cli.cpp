@@ -405,6 +405,79 @@ TEST(Cli, ReplayOfOneGeRunWithoutAPoseRegistersOnTheRunItself) {
   fs::remove_all(dir);
 }
 
+// A bench tester's video: a GE run made a lossless video with its angulation track
+// (`carmd xa to-video`), replayed as a video from the same pose, gives the DICOM
+// replay's every frame: the same geometry, registration and picture (the scripted
+// mirror held still: its swing follows the clock, and Matroska keeps milliseconds).
+// Without the track the overlay is never live and says why.
+TEST(Cli, AGeRunReplayedAsAVideoWithItsTrackGivesTheDicomReplaysFrames) {
+  const std::string d = std::string(CARMD_SHARED_DATA) + "/xa-phantom/";
+  const std::string model = d + "centerlines.vtk";
+  const fs::path dir = freshDir("cli-video");
+  fs::create_directories(dir);
+  const std::string video = (dir / "IM5.mkv").string(), track = (dir / "IM5-track.jsonl").string();
+  const auto made = runCarmd("--log-level warn xa to-video " + d + "IM5.dcm " + video + " --track " + track);
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  const nlohmann::json info = nlohmann::json::parse(made.output);
+  EXPECT_EQ(info["frames"], 16);
+  const auto reg = runCarmd("--log-level warn register --json --model " + model + " --dicom " + d + "IM5.dcm");
+  ASSERT_EQ(reg.exit_code, 0) << reg.output;
+  const fs::path pose = dir / "pose.json";
+  std::ofstream(pose) << reg.output;
+  const std::string common = " --model " + model + " --pose " + pose.string() +
+                             " --pacing step --set mirror.azimuth_amplitude_deg=0 --set mirror.elevation_amplitude_deg=0";
+  const std::string spacing = info["pixel_spacing_mm"][0].dump() + " " + info["pixel_spacing_mm"][1].dump();
+  const auto dicom = runCarmd("replay " + d + "IM5.dcm" + common + " --record " + (dir / "dicom").string());
+  ASSERT_EQ(dicom.exit_code, 0) << dicom.output;
+  const auto replayed = runCarmd("replay " + video + " --angulation " + track + " --pixel-spacing " + spacing + common +
+                                 " --record " + (dir / "video").string());
+  ASSERT_EQ(replayed.exit_code, 0) << replayed.output;
+  const auto a = readJsonl(dir / "dicom" / "frames.jsonl");
+  const auto b = readJsonl(dir / "video" / "frames.jsonl");
+  ASSERT_EQ(a.size(), 16u);
+  ASSERT_EQ(b.size(), a.size());
+  auto bytes = [](const fs::path& p) {
+    std::ifstream in(p, std::ios::binary);
+    return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  };
+  for (std::size_t k = 0; k < a.size(); ++k) {
+    SCOPED_TRACE("frame " + std::to_string(k));
+    EXPECT_EQ(b[k]["overlay_state"], "live") << b[k]["overlay_reason"];
+    EXPECT_EQ(b[k]["overlay_state"], a[k]["overlay_state"]);
+    EXPECT_EQ(b[k]["P"], a[k]["P"]);
+    EXPECT_EQ(b[k]["detector"], a[k]["detector"]);
+    EXPECT_EQ(b[k]["registration"]["status"], a[k]["registration"]["status"]);
+    EXPECT_EQ(b[k]["registration"]["pose"], a[k]["registration"]["pose"]);
+    for (const char* key : {"primary_deg", "secondary_deg", "sid_mm", "sod_mm", "table_mm", "moving"})
+      EXPECT_EQ(b[k]["angulation"][key], a[k]["angulation"][key]) << key;
+    EXPECT_EQ(bytes(dir / "video" / b[k]["png"].get<std::string>()), bytes(dir / "dicom" / a[k]["png"].get<std::string>()));
+  }
+  const nlohmann::json s = readJson(dir / "video" / "summary.json");
+  EXPECT_EQ(s["video"]["codec"], "ffv1");
+  // The summary counts the mirror inputs the frames applied, as their records do.
+  std::uint64_t applied = 0;
+  for (const auto& rec : b) applied += rec["inputs_applied"].get<std::uint64_t>();
+  EXPECT_EQ(s["mirror_inputs"].get<std::uint64_t>(), applied);
+  EXPECT_GE(s["mirror_inputs_received"].get<std::uint64_t>(), applied);
+  EXPECT_EQ(s["video"]["bits"], info["bits"]);
+
+  const auto untracked = runCarmd("replay " + video + common + " --record " + (dir / "untracked").string());
+  ASSERT_EQ(untracked.exit_code, 0) << untracked.output;
+  const auto u = readJsonl(dir / "untracked" / "frames.jsonl");
+  ASSERT_EQ(u.size(), 16u);
+  for (const auto& rec : u) {
+    EXPECT_NE(rec["overlay_state"], "live");
+    EXPECT_EQ(rec["overlay_reason"], "no angulation");
+  }
+  EXPECT_NE(readJson(dir / "untracked" / "summary.json")["angulation"].get<std::string>().find("no --angulation track"),
+            std::string::npos);
+
+  const auto nopose = runCarmd("replay " + video + " --model " + model);
+  EXPECT_EQ(nopose.exit_code, 2) << nopose.output;
+  EXPECT_NE(nopose.output.find("--pose"), std::string::npos) << nopose.output;
+  fs::remove_all(dir);
+}
+
 // The bench display: a run shows its frames in an X11 window (under an Xvfb this
 // test starts); without an X server the run refuses to start, naming why.
 TEST(Cli, RunShowsFramesInAWindowAndRefusesWithoutADisplay) {
