@@ -23,7 +23,7 @@ add_library(carmd_fuzz_drivers STATIC
   ${_d}/dicom_pixels.cpp ${_d}/xa_run.cpp
   ${_d}/volume_io.cpp ${_d}/volume_common.cpp ${_d}/volume_metaimage.cpp ${_d}/volume_nrrd.cpp
   ${_d}/volume_nifti.cpp ${_d}/volume_dicom_series.cpp
-  ${_d}/pacs_net.cpp)
+  ${_d}/pacs_net.cpp ${_d}/angulation_track.cpp)
 target_link_libraries(carmd_fuzz_drivers PUBLIC carmd_core nlohmann_json::nlohmann_json spdlog::spdlog DCMTK::DCMTK
                       PRIVATE PkgConfig::HIDAPI PkgConfig::LIBUSB ${OpenCV_LIBS} ZLIB::ZLIB
                               ${CARMD_NIFTI2_LIBRARY} ${CARMD_ZNZ_LIBRARY} OpenSSL::Crypto)
@@ -48,7 +48,7 @@ add_library(carmd_fuzz_http STATIC ${_m}/control_requests.cpp ${_m}/live_control
 target_link_libraries(carmd_fuzz_http PUBLIC carmd_fuzz_daemon)
 
 add_library(carmd_fuzz_support STATIC fuzz_support.cpp)
-target_link_libraries(carmd_fuzz_support PUBLIC carmd_core spdlog::spdlog)
+target_link_libraries(carmd_fuzz_support PUBLIC carmd_core spdlog::spdlog PRIVATE DCMTK::DCMTK)
 
 # name: sources after it, then LIBS ...
 set(CARMD_FUZZ_TARGETS "")
@@ -77,6 +77,7 @@ carmd_fuzz(igtl LIBS carmd_fuzz_daemon)
 carmd_fuzz(http_settings LIBS carmd_fuzz_http)
 carmd_fuzz(http_mirror LIBS carmd_fuzz_http)
 carmd_fuzz(pacs_received LIBS carmd_fuzz_drivers)
+carmd_fuzz(angulation_track LIBS carmd_fuzz_drivers)
 
 get_property(_targets GLOBAL PROPERTY CARMD_FUZZ_TARGETS)
 add_custom_target(fuzz_all DEPENDS ${_targets})

@@ -13,6 +13,7 @@
 
 #include <cstring>
 
+#include "drivers/dicom_pixels.hpp"
 #include "drivers/pacs_net.hpp"
 #include "fuzz/fuzz_support.hpp"
 
@@ -29,12 +30,8 @@ void check(DcmDataset& ds) {
 }  // namespace
 
 CARMD_FUZZ_TARGET(pacs_received) {
+  drivers::registerDicomDecoders();  // first: quiet() then overrides its log level
   fuzz::quiet();
-  static const bool once = [] {
-    OFLog::configure(OFLogger::FATAL_LOG_LEVEL);
-    return true;
-  }();
-  (void)once;
   if (size < 1) return 0;
   if (size >= 132 && std::memcmp(data + 128, "DICM", 4) == 0) {
     const std::string path = fuzz::writeScratch("received.dcm", data, size);

@@ -1,5 +1,7 @@
 #include "fuzz/fuzz_support.hpp"
 
+#include <dcmtk/config/osconfig.h>  // must come before every other DCMTK header
+#include <dcmtk/oflog/oflog.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
@@ -14,6 +16,12 @@ namespace carmd::fuzz {
 void quiet() {
   static const bool done = [] {
     spdlog::set_level(spdlog::level::off);
+    // DCMTK's own warnings on every malformed element ("Dataset not in ascending tag
+    // order"): millions of lines to stderr, half an execution's time on the DICOM targets.
+    // dcmimgle's level is set by drivers::registerDicomDecoders (its warnings shown in
+    // the product), so the DICOM targets register the decoders before calling this.
+    OFLog::configure(OFLogger::FATAL_LOG_LEVEL);
+    OFLog::getLogger("dcmtk.dcmimgle").setLogLevel(OFLogger::FATAL_LOG_LEVEL);
     return true;
   }();
   (void)done;

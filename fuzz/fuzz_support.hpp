@@ -29,7 +29,7 @@ inline carmd::InputLimits limits() {
   return l;
 }
 
-// Quietens logging (spdlog off) once per process; every target calls it first.
+// Quietens logging (spdlog off, DCMTK fatal only) once per process; every target calls it first.
 void quiet();
 
 // A private directory in /dev/shm (tmpfs), made once per process: file-based readers

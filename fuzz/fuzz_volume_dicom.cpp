@@ -5,12 +5,14 @@
 #include <filesystem>
 
 #include "core/error.hpp"
+#include "drivers/dicom_pixels.hpp"
 #include "drivers/volume_io.hpp"
 #include "fuzz/fuzz_support.hpp"
 
 using namespace carmd;
 
 CARMD_FUZZ_TARGET(volume_dicom) {
+  drivers::registerDicomDecoders();  // first: quiet() then overrides its log level
   fuzz::quiet();
   static const std::string dir = [] {
     const std::string d = fuzz::scratchDir() + "/series";

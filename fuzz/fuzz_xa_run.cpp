@@ -2,12 +2,14 @@
 // input is a DICOM file, read from a scratch path with readXaRun (frames, timing,
 // geometry, shutter, GE table) and readXaFramesOnly.
 #include "core/error.hpp"
+#include "drivers/dicom_pixels.hpp"
 #include "drivers/xa_run.hpp"
 #include "fuzz/fuzz_support.hpp"
 
 using namespace carmd;
 
 CARMD_FUZZ_TARGET(xa_run) {
+  drivers::registerDicomDecoders();  // first: quiet() then overrides its log level
   fuzz::quiet();
   const std::string path = fuzz::writeScratch("run.dcm", data, size);
   try {

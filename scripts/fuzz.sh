@@ -8,6 +8,7 @@
 #   {"target":"…","execs":N,"crashes":K,"corpus":M,"seconds":S}
 # Exit status 1 if any target crashed (or leaked, timed out, ran out of memory).
 # Environment: FUZZ_JOBS (build parallelism, 2), FUZZ_PARALLEL (targets run at once, 2),
+# FUZZ_RUNS (stop each target after that many executions, SECONDS still the cap),
 # CARMD_FUZZ_BIG_SEEDS=1 (add one whole JPEG frame of a real run to the DICOM targets:
 # slower executions, the JPEG decoder reached), CC/CXX (clang-14 by default).
 set -euo pipefail
@@ -18,7 +19,7 @@ seconds=${1:?usage: bash scripts/fuzz.sh SECONDS [TARGET...]}
 shift
 all_targets=(angulation_serial angulation_udp hid_descriptor hid_recording config xa_run
              volume_metaimage volume_nrrd volume_nifti volume_dicom vtk_legacy vtk_xml
-             igtl http_settings http_mirror pacs_received)
+             igtl http_settings http_mirror pacs_received angulation_track)
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=("${all_targets[@]}")
 for t in "${targets[@]}"; do
@@ -101,9 +102,11 @@ run_one() {
   done
   made_seeds "$t" "$corpus" || echo "fuzz.sh: $t: making the DICOM seeds failed" >&2
   local before
-  before=$(find "$art" -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) | wc -l)
+  find "$art" -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) | sort >"$build/logs/$t.before"
+  before=$(wc -l <"$build/logs/$t.before")
   local args=(-max_total_time="$seconds" -print_final_stats=1 -rss_limit_mb=2048 -malloc_limit_mb=2048
               -timeout=25 -artifact_prefix="$art/")
+  [ -n "${FUZZ_RUNS:-}" ] && args+=(-runs="$FUZZ_RUNS")
   [ -f "$root/fuzz/dict/$t.dict" ] && args+=(-dict="$root/fuzz/dict/$t.dict")
   # Per-target flags (later flags win), one per line, # comments.
   if [ -f "$root/fuzz/options/$t.options" ]; then
@@ -116,6 +119,8 @@ run_one() {
   local execs crashes files
   execs=$(sed -n 's/^stat::number_of_executed_units: *\([0-9]*\).*/\1/p' "$log" | tail -1)
   crashes=$(( $(find "$art" -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) | wc -l) - before ))
+  find "$art" -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) | sort |
+    comm -13 "$build/logs/$t.before" - >"$build/logs/$t.new"
   files=$(find "$corpus" -type f | wc -l)
   # A run that died before its stats (a crash in the seeds) still counts its artifacts.
   printf '{"target":"%s","execs":%s,"crashes":%s,"corpus":%s,"seconds":%s}\n' \
@@ -132,6 +137,19 @@ wait
 
 for t in "${targets[@]}"; do
   cat "$build/logs/$t.json"
-  grep -q '"crashes":0,' "$build/logs/$t.json" || { status=1; echo "fuzz.sh: $t: see $build/logs/$t.log and $build/artifacts/$t/" >&2; }
+  grep -q '"crashes":0,' "$build/logs/$t.json" && continue
+  status=1
+  echo "fuzz.sh: $t: see $build/logs/$t.log and $build/artifacts/$t/" >&2
+  # What a CI log needs to reproduce it elsewhere: the sanitizer's report and the input.
+  sed -n '/^==[0-9]*==ERROR\|runtime error:\|^terminate called\|^==[0-9]*== ERROR: libFuzzer/,/^SUMMARY:/p' "$build/logs/$t.log" | head -80 >&2
+  while read -r a; do
+    [ -f "$a" ] || continue
+    if [ "$(stat -c %s "$a")" -le 65536 ]; then
+      echo "fuzz.sh: $t: input $(basename "$a") (base64, decode with base64 -d):" >&2
+      base64 -w 100 "$a" >&2
+    else
+      echo "fuzz.sh: $t: input $(basename "$a") is $(stat -c %s "$a") bytes, not printed" >&2
+    fi
+  done <"$build/logs/$t.new"
 done
 exit $status
