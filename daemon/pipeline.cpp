@@ -196,6 +196,9 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     }
   } drop_recording_report{p.devices};
   std::uint64_t paired = 0;
+  // What the frames so far applied (the status reports these, not what was sent: a
+  // command sent while a frame is on its way reaches the next one).
+  std::uint64_t inputs_applied_total = 0, commands_applied_total = 0;
   Eigen::Matrix4d shown_pose = p.world.machine_pose;  // model -> patient, as last drawn
   const auto pair_within_ns = static_cast<TimeNs>(config.biplane.pair_within_ms * kNsPerMs);
   const TimeNs t_start = monotonicNowNs();
@@ -304,6 +307,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
         for (const MirrorInput& e : live->control.takeMirrorCommands()) {
           mirror.apply(e);
           ++applied;
+          ++commands_applied_total;
         }
         // A spot of interest sent in the patient frame, into the model's by the pose last drawn.
         if (auto soi = live->control.takeSpotOfInterest()) {
@@ -315,6 +319,7 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       for (const MirrorInput& e : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns)) {
         mirror.apply(e);
         ++applied;
+        ++inputs_applied_total;
       }
 
       std::vector<RegistrationTracker::Shot> shots;
@@ -323,14 +328,13 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       const TrackedRegistration registration = registrationFor(tracker.get(), p.world.machine_pose, shots, step);
       shown_pose = registration.shown.pose;
 
-      if (live) {
-        if (tracker) live->status.trackerStats(tracker->stats());
-        live->status.inputs(inputs.counters().published, live->control.mirrorCommands());
-      }
+      if (live && tracker) live->status.trackerStats(tracker->stats());
       if (fa) output(a, *fa, ang_a, geo_a, registration, pair ? std::optional(fb->sequence) : std::nullopt,
                      applied, t_dequeue);
       if (fb) output(*b, *fb, ang_b, geo_b, registration, pair ? std::optional(fa->sequence) : std::nullopt,
                      fa ? 0 : applied, t_dequeue);
+      // After the frames: whoever sees the count also sees a frame that applied them.
+      if (live) live->status.inputs(inputs_applied_total, commands_applied_total);
     }
     p.pacer->stop();
   }
@@ -341,9 +345,12 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   nlohmann::json summary = p.summary;
   summary.update(planeSummary(a));  // plane A's at the top, as for a single plane
   summary.update({
-      {"mirror_inputs", inputs.counters().published},
+      // What the frames applied, as the status API counts; and what arrived.
+      {"mirror_inputs", inputs_applied_total},
+      {"mirror_inputs_received", inputs.counters().published},
       {"mirror_inputs_dropped", inputs.counters().dropped},
-      {"mirror_commands", live ? live->control.mirrorCommands() : 0},
+      {"mirror_commands", commands_applied_total},
+      {"mirror_commands_received", live ? live->control.mirrorCommands() : 0},
       {"pacing", step ? "step" : "realtime"},
       {"wall_s", static_cast<double>(monotonicNowNs() - t_start) / kNsPerS},
       {"stopped_by_signal", stop.load()},
