@@ -23,7 +23,8 @@ void RealTimePacer::stop() {
   cv_.notify_all();
 }
 
-StepClock::StepClock() : origin_(monotonicNowNs()), now_(origin_) {}
+StepClock::StepClock() : StepClock(monotonicNowNs()) {}
+StepClock::StepClock(TimeNs origin) : origin_(origin), now_(origin) {}
 
 TimeNs StepClock::now() const {
   std::lock_guard lock(mutex_);

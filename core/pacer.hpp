@@ -44,6 +44,8 @@ class RealTimePacer final : public Pacer {
 class StepClock final : public Pacer {
  public:
   StepClock();
+  // Time zero given: a replay of a recording runs on the recording's own times.
+  explicit StepClock(TimeNs origin);
   TimeNs origin() const override { return origin_; }
   bool waitUntil(TimeNs t) override;
   void stop() override;

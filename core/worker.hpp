@@ -84,7 +84,14 @@ class Worker {
   std::uint64_t submit(Request request) {
     return submitWith([&](Request& slot) { slot = std::move(request); });
   }
-  // Same, filling the waiting slot in place: `fill(Request&)` may reuse the
+  // BoundedFifo: queues the request only if there is room now; 0 when full or
+  // stopped (nothing queued, nothing waited for: a source that must never block).
+  std::uint64_t trySubmit(Request request) {
+    std::unique_lock lock(mutex_);
+    if (stopping_ || (options_.queue == WorkerQueue::BoundedFifo && fifo_.size() >= options_.capacity)) return 0;
+    return enqueueLocked([&](Request& slot) { slot = std::move(request); });
+  }
+  // As submit, filling the waiting slot in place: `fill(Request&)` may reuse the
   // buffers of the request it replaces (NewestWins).
   template <class Fill>
   std::uint64_t submitWith(Fill&& fill) {
@@ -96,6 +103,12 @@ class Worker {
       --counters_.waiting_submits;
     }
     if (stopping_) return 0;
+    return enqueueLocked(fill);
+  }
+
+ private:
+  template <class Fill>
+  std::uint64_t enqueueLocked(Fill&& fill) {
     const std::uint64_t version = ++counters_.version;
     ++counters_.submitted;
     if (options_.queue == WorkerQueue::BoundedFifo) {
@@ -111,6 +124,7 @@ class Worker {
     return version;
   }
 
+ public:
   // Drops the requests still waiting (counted as superseded); how many.
   std::size_t discardPending() {
     std::lock_guard lock(mutex_);

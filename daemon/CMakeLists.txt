@@ -3,6 +3,10 @@ add_library(carmd_daemon
   compositor.cpp
   frame_record.cpp
   recorder.cpp
+  # the black-box recording of every input (raw_format.hpp) and its replay
+  raw_format.cpp
+  raw_recorder.cpp
+  raw_replay.cpp
   pipeline.cpp
   pipeline_builder.cpp
   run_modes.cpp

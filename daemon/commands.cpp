@@ -34,6 +34,7 @@
 #include "daemon/igtl_server.hpp"
 #include "daemon/live.hpp"
 #include "daemon/pacs_command.hpp"
+#include "daemon/raw_replay.hpp"
 
 namespace carmd {
 namespace {
@@ -85,8 +86,11 @@ struct Surfaces {
 
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   RunOptions options{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  options.raw_record_dir = flags.raw_record_dir;
   Surfaces surfaces(options.config);
   options.live = &surfaces.live;
+  options.model_path = flags.model_path;
+  options.volume_path = flags.volume_path;
   if (flags.model_path) options.model = loadVesselModel(*flags.model_path);
   if (flags.volume_path) options.volume = readVolume(*flags.volume_path, options.config.limits);
   PacsAutoSend pacs(options.config.pacs);  // [pacs]: the finished recording goes to the PACS
@@ -95,11 +99,62 @@ int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
   return rc;
 }
 
+namespace {
+
+// The file a raw recording refers to: the recorded path, or `given` in its place (the
+// file moved), each checked against the recorded SHA-256.
+std::optional<std::string> recordedFile(const RawReference& ref, const std::optional<std::string>& given,
+                                        const std::string& what) {
+  if (!ref.path) {
+    if (given) throw UsageError("replay: the recording's " + what + " is the simulator's: no --" + what);
+    return std::nullopt;
+  }
+  RawReference where = ref;
+  if (given) where.path = *given;
+  return checkedReference(where, "replay: the " + what);
+}
+
+}  // namespace
+
+// carmd replay DIR: a black-box recording with its own configuration (the command
+// line's --set, --frames and --pacing over it), model, volume and pose.
+int replayRaw(const RunFlags& flags, const std::string& dir, const std::optional<std::string>& pose_path,
+              const std::atomic<bool>& stop) {
+  if (flags.config_path) throw UsageError("replay: " + dir + " holds its own configuration (config.toml): use --set");
+  if (pose_path) throw UsageError("replay: " + dir + " holds its own stored pose: no --pose");
+  if (flags.angulation_track || flags.crop || !flags.pixel_spacing_mm.empty())
+    throw UsageError("replay: --angulation, --crop and --pixel-spacing are for video files; a raw recording has its own");
+  auto rec = std::make_shared<RawRecording>(readRawRecording(dir));
+  if (!rec->complete)
+    spdlog::warn("replay {}: the recording did not end cleanly (no end.json): it plays up to its last whole frame", dir);
+  ReplayOptions replay;
+  replay.raw = rec;
+  replay.run = RunOptions{loadConfig(rec->config_path.string(), overridesFrom(flags)), flags.record_dir,
+                          flags.overwrite, {}, {}};
+  if (!flags.frames) replay.run.config.run.frames = 0;  // the whole recording
+  replay.run.raw_record_dir = flags.raw_record_dir;
+  replay.run.model_path = recordedFile(rec->model, flags.model_path, "model");
+  replay.run.volume_path = recordedFile(rec->volume, flags.volume_path, "volume");
+  if (replay.run.model_path) replay.model = loadVesselModel(*replay.run.model_path);
+  if (replay.run.volume_path) replay.run.volume = readVolume(*replay.run.volume_path, replay.run.config.limits);
+  Surfaces surfaces(replay.run.config);
+  replay.run.live = &surfaces.live;
+  PacsAutoSend pacs(replay.run.config.pacs);
+  const int rc = runReplay(replay, stop);
+  if (rc == 0 && replay.run.record_dir) pacs.recordingFinished(*replay.run.record_dir);
+  return rc;
+}
+
 int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_paths,
                   const std::optional<std::string>& pose_path,
                   const std::atomic<bool>& stop) {
   ReplayOptions replay;
+  if (dicom_paths.size() == 1 && isRawRecording(dicom_paths[0])) return replayRaw(flags, dicom_paths[0], pose_path, stop);
+  if (!flags.model_path) throw UsageError("replay: --model is needed (only a raw recording names its own)");
   replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  replay.run.raw_record_dir = flags.raw_record_dir;
+  replay.run.model_path = flags.model_path;
+  replay.run.volume_path = flags.volume_path;
   Surfaces surfaces(replay.run.config);
   replay.run.live = &surfaces.live;
   const bool video = std::any_of(dicom_paths.begin(), dicom_paths.end(), drivers::isVideoFileName);

@@ -24,6 +24,7 @@ struct RunFlags {
   std::optional<long> frames;
   std::optional<std::string> pacing;
   std::optional<std::string> record_dir;
+  std::optional<std::string> raw_record_dir;  // --record-raw: the black-box recording of every input
   bool overwrite = false;
   std::optional<std::string> encoding;
   std::optional<long> seed;

@@ -286,6 +286,14 @@ std::vector<ConfigKey> configKeys() {
   return keys;
 }
 
+std::string configToml(const Config& config) {
+  Config copy = config;
+  const Schema schema(copy);
+  std::string text;
+  for (const Option& o : schema.list().options()) text += o.key() + " = " + tomlValue(o.get()) + "\n";
+  return text;
+}
+
 std::string configValue(const Config& config, const std::string& key) {
   Config copy = config;  // the table binds members it may set; this one only reads
   const Schema schema(copy);

@@ -239,6 +239,10 @@ struct ConfigKey {
 // surface that sets a key) accepts.
 std::vector<ConfigKey> configKeys();
 
+// Every key with its value in `config`, one `section.key = value` line each: a file
+// loadConfig reads back to the same settings (the raw recording's config.toml).
+std::string configToml(const Config& config);
+
 // A key's current value as TOML text. Throws ConfigError for an unknown key.
 std::string configValue(const Config& config, const std::string& key);
 

@@ -79,6 +79,9 @@ int main(int argc, char** argv) {
   run_cmd->add_option("--pacing", run.pacing, "realtime or step (run.pacing)")
       ->check(CLI::IsMember({"realtime", "step"}));
   run_cmd->add_option("--record", run.record_dir, "Write frames/NNNNNN.png, frames.jsonl and summary.json here");
+  run_cmd->add_option("--record-raw", run.raw_record_dir,
+                      "Keep every input here (raw frames, angulation, mirror input, the room's requests): "
+                      "carmd replay DIR plays it again");
   run_cmd->add_flag("--overwrite", run.overwrite, "Replace a recording already in the --record directory");
   run_cmd->add_option("--encoding", run.encoding, "Colour depth encoding (overlay.encoding)")
       ->check(CLI::IsMember({"RGB", "RB", "HSI", "GRAY"}));
@@ -196,13 +199,14 @@ int main(int argc, char** argv) {
   std::optional<std::string> replay_pose;
   auto* replay_cmd = app.add_subcommand("replay", "Run the whole pipeline on a recorded DICOM XA run or video file");
   replay_cmd->add_option("files", replay_files,
-                         "DICOM XA run; two: a biplane pair (plane A, plane B), paired by time; or one video file "
-                         "(.mkv .mp4 .avi .mov .webm: needs --pose, takes --angulation)")
+                         "DICOM XA run; two: a biplane pair (plane A, plane B), paired by time; one video file "
+                         "(.mkv .mp4 .avi .mov .webm: needs --pose, takes --angulation); or a raw recording's "
+                         "directory (carmd run --record-raw DIR: its own model, pose and configuration)")
       ->required()
       ->expected(1, 2)
-      ->check(CLI::ExistingFile);
-  replay_cmd->add_option("--model", replay_flags.model_path, "Centerlines: .vtk, .vtp or carmd .json")
-      ->required()
+      ->check(CLI::ExistingPath);
+  replay_cmd->add_option("--model", replay_flags.model_path,
+                         "Centerlines: .vtk, .vtp or carmd .json (needed but for a raw recording)")
       ->check(CLI::ExistingFile);
   replay_cmd->add_option("--pose", replay_pose, "Start pose (JSON \"pose\", e.g. from carmd register --json); "
                                                 "default: register on the run first")
@@ -223,6 +227,7 @@ int main(int argc, char** argv) {
   replay_cmd->add_option("--pacing", replay_flags.pacing, "realtime (recorded frame times) or step")
       ->check(CLI::IsMember({"realtime", "step"}));
   replay_cmd->add_option("--record", replay_flags.record_dir, "Write frames, frames.jsonl and summary.json here");
+  replay_cmd->add_option("--record-raw", replay_flags.raw_record_dir, "Keep every input here (as carmd run --record-raw)");
   replay_cmd->add_flag("--overwrite", replay_flags.overwrite, "Replace an existing recording");
   addSetOption(replay_cmd, replay_flags.sets);
 

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cstdlib>
 #include <deque>
+#include <filesystem>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <span>
@@ -18,6 +19,7 @@
 #include "core/stats.hpp"
 #include "daemon/compositor.hpp"
 #include "daemon/pipeline_builder.hpp"
+#include "daemon/raw_recorder.hpp"
 #include "daemon/recorder.hpp"
 #include "daemon/journal.hpp"
 #include "daemon/live.hpp"
@@ -143,14 +145,35 @@ class DeviceWatch {
   TimeNs last_ns_ = 0;
 };
 
-// A settings change from the room (Live::control), applied between two frames
-// through the configuration's table, key by key: the keys it named, nothing else.
-void applyLiveSettings(const LiveControl::SettingsChange& change, Config& drawn, MirrorController& mirror) {
-  for (const std::string& key : change.keys) {
-    setConfigValue(drawn, key, configValue(change.config, key), "the room's change");
+// The room's requests before one frame (from the surfaces, or a replayed recording's),
+// applied between two frames: settings key by key through the configuration's table
+// (the keys named, nothing else), then mirror commands, then the spot of interest (sent
+// in the patient frame: into the model's by the pose last drawn).
+struct ControlApplied {
+  std::size_t mirror_commands = 0;
+  std::optional<Eigen::Vector3d> soi_model_mm;
+};
+ControlApplied applyControl(const RecordedControl& c, Config& drawn, MirrorController& mirror,
+                            const Eigen::Matrix4d& shown_pose) {
+  for (const auto& [key, value] : c.settings) {
+    setConfigValue(drawn, key, value, "the room's change");
     if (key == "overlay.encoding") mirror.setEncoding(drawn.mirror.encoding);
     if (key == "overlay.roi") mirror.setRoi(drawn.mirror.roi_enabled);
   }
+  for (const MirrorInput& e : c.mirror) mirror.apply(e);
+  ControlApplied applied{c.mirror.size(), std::nullopt};
+  if (c.soi_mm) applied.soi_model_mm = transformPoint(Eigen::Matrix4d(shown_pose.inverse()), *c.soi_mm);
+  return applied;
+}
+
+// What the surfaces sent since the last frame, as one request set.
+RecordedControl takeControl(LiveControl& control) {
+  RecordedControl c;
+  if (auto change = control.takeSettings())
+    for (const std::string& key : change->keys) c.settings.emplace_back(key, configValue(change->config, key));
+  c.mirror = control.takeMirrorCommands();
+  c.soi_mm = control.takeSpotOfInterest();
+  return c;
 }
 
 // The service's one-line state (systemd STATUS=, `systemctl status`).
@@ -188,13 +211,39 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     const Recorder* r = recorder.get();
     p.devices.push_back({"recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
   }
-  // The recorder's report goes before the recorder does (the pipeline outlives this run).
+  // The black-box recording of the inputs, in its own directory.
+  std::unique_ptr<RawRecorder> raw;
+  std::optional<std::string> raw_dir = options.raw_record_dir;
+  if (!raw_dir && config.record.raw) {
+    if (!options.record_dir)
+      throw ConfigError("record.raw: the raw recording goes to DIR/raw of --record DIR: give --record, or --record-raw DIR");
+    raw_dir = (std::filesystem::path(*options.record_dir) / "raw").string();
+  }
+  if (raw_dir) {
+    RawRecordingStart start;
+    start.config = config;
+    for (const Plane& plane : p.planes) start.planes.emplace_back(plane.name, plane.detector);
+    start.origin_ns = p.pacer->origin();
+    start.step = step;
+    start.machine_pose = p.world.machine_pose;
+    start.source = p.summary;
+    start.model_path = options.model_path;
+    start.volume_path = options.volume_path;
+    raw = std::make_unique<RawRecorder>(*raw_dir, options.overwrite, start, config.record);
+    const RawRecorder* r = raw.get();
+    p.devices.push_back({"raw_recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
+  }
+  // The recorders' reports go before the recorders do (the pipeline outlives this run).
   struct DropRecordingReport {
     std::vector<DeviceReport>& devices;
     ~DropRecordingReport() {
-      std::erase_if(devices, [](const DeviceReport& d) { return d.role == "recording"; });
+      std::erase_if(devices, [](const DeviceReport& d) { return d.role == "recording" || d.role == "raw_recording"; });
     }
   } drop_recording_report{p.devices};
+  // A replayed recording's requests, in the order they were applied.
+  std::size_t next_control = 0;
+  const std::vector<RecordedControl> no_control;
+  const std::vector<RecordedControl>& control_script = options.control_script ? *options.control_script : no_control;
   std::uint64_t paired = 0;
   // What the frames so far applied (the status reports these, not what was sent: a
   // command sent while a frame is on its way reaches the next one).
@@ -257,12 +306,24 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     std::vector<std::unique_ptr<SourceThread<Timed<Angulation>>>> carm_threads;
     std::vector<std::unique_ptr<SourceThread<Frame>>> frame_threads;
     for (PlaneLoop& pl : planes) {
+      // What came in goes to the raw recording first (it never blocks in real time).
       carm_threads.push_back(std::make_unique<SourceThread<Timed<Angulation>>>(
-          *pl.plane.angulation, [&pl](Timed<Angulation> s) { pl.angulation.publish(s); }));
+          *pl.plane.angulation, [&pl, &raw](Timed<Angulation> s) {
+            if (raw) raw->angulation(pl.index, s);
+            pl.angulation.publish(s);
+          }));
       frame_threads.push_back(std::make_unique<SourceThread<Frame>>(
-          *pl.plane.frames, [&pl](Frame f) { pl.frames.publish(std::move(f)); }, [&pl] { pl.frames.close(); }));
+          *pl.plane.frames,
+          [&pl, &raw](Frame f) {
+            if (raw) raw->frame(pl.index, f);
+            pl.frames.publish(std::move(f));
+          },
+          [&pl] { pl.frames.close(); }));
     }
-    SourceThread<MirrorInput> input_thread(*p.inputs, [&](MirrorInput e) { inputs.publish(e); });
+    SourceThread<MirrorInput> input_thread(*p.inputs, [&](MirrorInput e) {
+      if (raw) raw->input(e);
+      inputs.publish(e);
+    });
 
     const auto limit = static_cast<std::uint64_t>(config.run.frames);
     for (std::uint64_t k = 0; !stop && (limit == 0 || a.n.out < limit); ++k) {
@@ -300,19 +361,30 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       const bool pair = fa && fb && std::abs(fb->t_capture_ns - fa->t_capture_ns) <= pair_within_ns;
       paired += pair;
 
-      // The room's changes, between two frames: settings, then mirror commands.
+      // The room's changes, between two frames: a replayed recording's, then the
+      // surfaces' (recorded with the frame they were applied before).
       std::size_t applied = 0;
-      if (live) {
-        if (auto change = live->control.takeSettings()) applyLiveSettings(*change, drawn, mirror);
-        for (const MirrorInput& e : live->control.takeMirrorCommands()) {
-          mirror.apply(e);
-          ++applied;
-          ++commands_applied_total;
-        }
-        // A spot of interest sent in the patient frame, into the model's by the pose last drawn.
-        if (auto soi = live->control.takeSpotOfInterest()) {
-          const Eigen::Vector3d in_model = transformPoint(Eigen::Matrix4d(shown_pose.inverse()), *soi);
-          for (PlaneLoop& pl : planes) pl.compositor.setSpotOfInterest(in_model);
+      {
+        const std::string plane_name = fa ? a.plane.name : b->plane.name;
+        const std::uint64_t seq = fa ? fa->sequence : fb->sequence;
+        auto apply = [&](const RecordedControl& c) {
+          const ControlApplied done = applyControl(c, drawn, mirror, shown_pose);
+          applied += done.mirror_commands;
+          commands_applied_total += done.mirror_commands;
+          if (done.soi_model_mm)
+            for (PlaneLoop& pl : planes) pl.compositor.setSpotOfInterest(*done.soi_model_mm);
+        };
+        while (next_control < control_script.size() && control_script[next_control].plane == plane_name &&
+               control_script[next_control].seq <= seq)
+          apply(control_script[next_control++]);
+        if (live) {
+          RecordedControl c = takeControl(live->control);
+          if (!c.settings.empty() || !c.mirror.empty() || c.soi_mm) {
+            c.plane = plane_name;
+            c.seq = seq;
+            if (raw) raw->control(c);
+            apply(c);
+          }
         }
       }
       // The mirror moves by the input stamped up to this instant (plane A's, else B's).
@@ -371,6 +443,12 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   if (!p.devices.empty()) summary["devices"] = devicesJson(p.devices);
   if (a.plane.renderer) summary["layer"] = layerSummary(*a.plane.renderer);
   if (b && b->plane.renderer) summary["biplane"]["planes"]["B"]["layer"] = layerSummary(*b->plane.renderer);
+  if (raw) {
+    raw->finish();
+    summary["raw_recording"] = raw->countersJson();
+    summary["raw_recording"]["dir"] = std::filesystem::absolute(raw->dir()).string();
+    summary["raw_recording"]["last_error"] = raw->status().last_error;
+  }
   if (recorder) {
     recorder->finish(summary);
     spdlog::info("recorded {} frames to {}", recorder->written(), recorder->dir().string());

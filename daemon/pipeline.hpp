@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 #include <array>
 #include <atomic>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -12,6 +13,7 @@
 #include "core/vessel_model.hpp"
 #include "core/volume.hpp"
 #include "daemon/config.hpp"
+#include "daemon/raw_format.hpp"
 #include "drivers/video_file.hpp"
 #include "drivers/xa_run.hpp"
 #include "sim/scenario.hpp"
@@ -30,6 +32,13 @@ struct RunOptions {
   std::optional<Volume> volume;
   // What the surfaces (HTTP API, web page) see and change of the run; may be null.
   Live* live = nullptr;
+  // The black-box recording of every input (--record-raw DIR; [record] raw puts it in
+  // record_dir/raw), and the files the model and volume came from, which it refers to.
+  std::optional<std::string> raw_record_dir;
+  std::optional<std::string> model_path, volume_path;
+  // A replayed raw recording: the room's requests, applied before the frames they were
+  // applied before when recorded.
+  std::shared_ptr<const std::vector<RecordedControl>> control_script;
 };
 
 // Runs until config.run.frames output frames, the sources end, or `stop` is set
@@ -52,8 +61,11 @@ struct VideoReplayOptions {
   std::optional<std::array<double, 2>> pixel_spacing_mm;  // [between columns, between rows]; default [detector]'s
 };
 
+struct RawRecording;
+
 struct ReplayOptions {
   RunOptions run;
+  std::shared_ptr<const RawRecording> raw;  // a black-box recording, instead of dicom_paths
   std::vector<std::string> dicom_paths;  // plane A's run, then plane B's
   std::optional<VideoReplayOptions> video;  // instead of dicom_paths
   std::optional<VesselModel> model;

@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include "daemon/raw_recorder.hpp"
 #include "daemon/recorder.hpp"
 #include "drivers/v4l2_output.hpp"
 #include "render/raycast_scene.hpp"
@@ -59,6 +60,7 @@ PipelineBuilder::PipelineBuilder(const RunOptions& options) : options_(options) 
   // The recording directory is checked before any work and created only once the
   // pipeline runs, so a refusal or a failed start leaves nothing (and no old run lost).
   if (options_.record_dir) Recorder::checkTarget(*options_.record_dir, options_.overwrite);
+  if (options_.raw_record_dir) RawRecorder::checkTarget(*options_.raw_record_dir, options_.overwrite);
   pipeline_.planes.emplace_back().name = "A";
 }
 
@@ -87,9 +89,9 @@ PipelineBuilder& PipelineBuilder::renderer(const Volume& volume, bool automatic_
   return *this;
 }
 
-PipelineBuilder& PipelineBuilder::pacing(bool step) {
+PipelineBuilder& PipelineBuilder::pacing(bool step, std::optional<TimeNs> step_origin) {
   if (step) {
-    auto clock = std::make_unique<StepClock>();
+    auto clock = step_origin ? std::make_unique<StepClock>(*step_origin) : std::make_unique<StepClock>();
     pipeline_.step_clock = clock.get();
     pipeline_.pacer = std::move(clock);
   } else {

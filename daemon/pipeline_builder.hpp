@@ -7,6 +7,7 @@
 // runs what it built.
 #include <Eigen/Core>
 #include <functional>
+#include <optional>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -97,7 +98,9 @@ class PipelineBuilder {
   // phantom's [0, 1]); `volume` must outlive build(). No usable EGL device is a
   // RenderError at build(), before anything is recorded.
   PipelineBuilder& renderer(const Volume& volume, bool automatic_window);
-  PipelineBuilder& pacing(bool step);
+  // Step mode on a StepClock (from `step_origin` when given: a replayed recording's
+  // own time zero), else real time.
+  PipelineBuilder& pacing(bool step, std::optional<TimeNs> step_origin = std::nullopt);
   Pacer& pacer() { return *pipeline_.pacer; }
   PipelineBuilder& keep(std::shared_ptr<const void> object);
   // Plane A's frames (on config.detector) and angulation.

@@ -13,6 +13,7 @@
 #include "daemon/json_eigen.hpp"
 #include "daemon/pipeline.hpp"
 #include "daemon/pipeline_builder.hpp"
+#include "daemon/raw_replay.hpp"
 #include "drivers/angulation_link.hpp"
 #include "drivers/hid_source.hpp"
 #include "drivers/v4l2_capture.hpp"
@@ -86,19 +87,22 @@ std::unique_ptr<drivers::AngulationLinkSource> angulationLink(PipelineBuilder& b
   return source;
 }
 
+// The simulator's world (phantom, volume, fluoroscopy) from the configuration: the same
+// seed gives the same world.
+std::shared_ptr<const sim::Scenario> simulatedScenario(const Config& config) {
+  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.phantom.seed,
+               config.sim.volume_dim, config.sim.voxel_mm);
+  Progress progress("building the simulated world", 1.0);
+  progress.set(0.0, "phantom, volume and fluoroscopy");
+  return std::make_shared<const sim::Scenario>(sim::buildScenario(config.sim, -config.angulation.table_mm));
+}
+
 }  // namespace
 
 int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   const Config& config = options.config;
   PipelineBuilder build(options);
-  spdlog::info("building the simulated world (seed {}, {}^3 voxels of {} mm)", config.sim.phantom.seed,
-               config.sim.volume_dim, config.sim.voxel_mm);
-  std::shared_ptr<const sim::Scenario> scenario;
-  {
-    Progress progress("building the simulated world", 1.0);
-    progress.set(0.0, "phantom, volume and fluoroscopy");
-    scenario = std::make_shared<const sim::Scenario>(sim::buildScenario(config.sim, -config.angulation.table_mm));
-  }
+  const std::shared_ptr<const sim::Scenario> scenario = simulatedScenario(config);
   build.keep(scenario);
   // The spot of interest: the model's own, else the phantom's aneurysm (ground truth).
   const VesselModel& model = options.model ? *options.model : scenario->model;
@@ -297,9 +301,71 @@ int runVideoReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   return runPipeline(options, pipeline, stop);
 }
 
+// A black-box recording (carmd run --record-raw DIR) through the same pipeline: its
+// frames, angulation and mirror input as the devices they came from, the room's
+// requests at the frames they were applied before, the recorded configuration
+// (options.config: commandReplay read it), world and stored pose. In step mode on the
+// recording's own clock, so that the records are the recorded run's.
+int runRawReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  RunOptions options = replay.run;
+  const RawRecording& rec = *replay.raw;
+  Config& config = options.config;
+  config.detector = rec.planes[0].detector;
+  config.sim.fluoro.bits = rec.bits;
+  config.biplane.enabled = rec.planes.size() == 2;
+  PipelineBuilder build(options);
+  std::shared_ptr<const sim::Scenario> scenario;
+  if (!replay.model || (config.overlay.renderer == OverlayRenderer::Gl && !options.volume)) {
+    scenario = simulatedScenario(config);
+    build.keep(scenario);
+  }
+  const VesselModel& model = replay.model ? *replay.model : scenario->model;
+  build.world(model, rec.machine_pose, scenario ? &scenario->model : nullptr);
+  if (config.overlay.renderer == OverlayRenderer::Gl && (options.volume || scenario))
+    build.renderer(options.volume ? *options.volume : scenario->volume, options.volume.has_value());
+  const bool step = config.run.pacing == Pacing::Step;
+  build.pacing(step, step ? std::optional(rec.origin_ns) : std::nullopt);
+
+  const std::string about_dir = rec.dir.string();
+  std::vector<TimeNs> offsets;
+  for (const RawFrameLine& f : rec.planes[0].frames) offsets.push_back(f.t_ns - rec.origin_ns);
+  if (offsets.empty()) throw RawRecordingError(about_dir + ": plane A has no recorded frames");
+  build.frames(build.reported<Frame>("capture", "replay of " + about_dir + " plane A", "frames",
+                                     std::make_unique<RawFrameSource>(rec, 0, build.pacer())),
+               [offsets](std::uint64_t k) {
+                 return k < offsets.size() ? offsets[k] : offsets.back() + static_cast<TimeNs>(k + 1 - offsets.size());
+               });
+  build.angulation(build.reported<Timed<Angulation>>(
+      "angulation", "replay of " + about_dir + " plane A", "samples",
+      std::make_unique<RawAngulationSource>(rec.planes[0].angulation, rec.origin_ns, build.pacer(), step)));
+  if (rec.planes.size() == 2)
+    build.planeB(rec.planes[1].detector,
+                 build.reported<Frame>("capture_b", "replay of " + about_dir + " plane B", "frames",
+                                       std::make_unique<RawFrameSource>(rec, 1, build.pacer())),
+                 build.reported<Timed<Angulation>>(
+                     "angulation_b", "replay of " + about_dir + " plane B", "samples",
+                     std::make_unique<RawAngulationSource>(rec.planes[1].angulation, rec.origin_ns, build.pacer(), step)));
+  build.inputs(build.reported<MirrorInput>("mirror", "replay of " + about_dir + " mirror input", "events",
+                                           std::make_unique<RawInputSource>(rec.inputs, rec.origin_ns, build.pacer())));
+  options.control_script = std::make_shared<const std::vector<RecordedControl>>(rec.control);
+  nlohmann::json frames = nlohmann::json::object();
+  for (const RawRecordingPlane& p : rec.planes) frames[p.name] = p.frames.size();
+  build.summary({{"source", "replay"},
+                 {"file", about_dir},
+                 {"raw", {{"recorded", rec.source},
+                          {"recorded_pacing", rec.pacing},
+                          {"complete", rec.complete},
+                          {"frames", frames},
+                          {"inputs", rec.inputs.size()},
+                          {"controls", rec.control.size()}}}});
+  Pipeline pipeline = build.build();
+  return runPipeline(options, pipeline, stop);
+}
+
 }  // namespace
 
 int runReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
+  if (replay.raw) return runRawReplay(replay, stop);
   if (replay.video) return runVideoReplay(replay, stop);
   RunOptions options = replay.run;
   if (replay.dicom_paths.empty() || replay.dicom_paths.size() > 2)

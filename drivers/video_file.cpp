@@ -459,6 +459,16 @@ void VideoWriter::write(const GreyImage& image, TimeNs offset_ns) {
   m.drain();
 }
 
+void VideoWriter::flush() {
+  Impl& m = *impl_;
+  if (!m.open) return;
+  // A null packet flushes the muxer (Matroska: AVFMT_ALLOW_FLUSH ends the cluster).
+  if (const int rc = av_write_frame(m.fmt, nullptr); rc < 0)
+    throw RuntimeFailure(m.path + ": writing failed (" + avError(rc) + ")", "video");
+  avio_flush(m.fmt->pb);
+  if (m.fmt->pb->error < 0) throw RuntimeFailure(m.path + ": writing failed (" + avError(m.fmt->pb->error) + ")", "video");
+}
+
 void VideoWriter::close() {
   Impl& m = *impl_;
   if (!m.open) return;

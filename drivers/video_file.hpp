@@ -91,6 +91,10 @@ class VideoWriter {
 
   // `offset_ns` from the first frame, increasing. Throws RuntimeFailure on a write error.
   void write(const GreyImage& image, TimeNs offset_ns);
+  // Hands every frame written so far to the kernel (Matroska's open cluster ends): a
+  // process that dies after this leaves a file that plays up to that frame. Throws
+  // RuntimeFailure if the file could not be written (the disk full).
+  void flush();
   void close();
 
  private:

@@ -24,8 +24,9 @@ target_link_libraries(carmd_unit_tests PRIVATE carmd_core carmd_sim carmd_render
 target_compile_definitions(carmd_unit_tests PRIVATE CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")
 gtest_discover_tests(carmd_unit_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
 
-# The settings table: the default file, every key through --set, file/line/key errors.
-add_executable(carmd_config_tests test_config.cpp)
+# The settings table: the default file, every key through --set, file/line/key errors;
+# and the raw recording's line formats (daemon/raw_format.hpp).
+add_executable(carmd_config_tests test_config.cpp test_raw_format.cpp)
 target_link_libraries(carmd_config_tests PRIVATE carmd_daemon GTest::gtest_main)
 target_compile_definitions(carmd_config_tests PRIVATE CARMD_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(carmd_config_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS unit)
@@ -47,7 +48,8 @@ target_link_libraries(carmd_render_tests PRIVATE carmd_core carmd_sim carmd_rend
 gtest_discover_tests(carmd_render_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS render TIMEOUT 300)
 
 # End-to-end tests drive the real binary.
-add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp test_service.cpp test_http.cpp)
+add_executable(carmd_e2e_tests test_cli.cpp test_e2e.cpp test_biplane.cpp test_service.cpp test_http.cpp
+                               test_raw_replay.cpp)
 target_link_libraries(carmd_e2e_tests PRIVATE carmd_core carmd_sim nlohmann_json::nlohmann_json GTest::gtest_main
                                               ${OpenCV_LIBS} PkgConfig::HTTPLIB)
 target_compile_definitions(carmd_e2e_tests PRIVATE CARMD_BIN="$<TARGET_FILE:carmd>" CARMD_SHARED_DATA="${CARMD_SHARED_DATA}")

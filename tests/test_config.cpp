@@ -3,6 +3,7 @@
 // the command line with the file's checks and messages, and bad input names the
 // file, line and key.
 #include <gtest/gtest.h>
+#include <unistd.h>
 #include <toml++/toml.h>
 
 #include <cmath>
@@ -121,6 +122,27 @@ TEST(Config, EveryKeyRoundTripsThroughSet) {
       }
     }
   }
+}
+
+// configToml writes every key of a configuration so that loadConfig reads back the
+// same settings (the raw recording's config.toml): every key changed at once.
+TEST(Config, AWrittenConfigurationLoadsBackToTheSameSettings) {
+  Config c;
+  for (const ConfigKey& k : configKeys()) {
+    if (k.key.starts_with("carm.") || k.key.starts_with("biplane.carm.") || k.key.starts_with("detector.") ||
+        k.key == "run.pacing" || k.key.find("sod_mm") != std::string::npos)
+      continue;  // the geometry must stay possible (resolveConfig checks it)
+    setConfigValue(c, k.key, otherValue(k), "test");
+  }
+  setConfigValue(c, "carm.primary_deg", "-12.345678901234567", "test");
+  resolveConfig(c);
+  const std::string text = configToml(c);
+  const auto path = std::filesystem::temp_directory_path() / ("carmd-config-" + std::to_string(::getpid()) + ".toml");
+  std::ofstream(path) << text;
+  const Config back = loadConfig(path.string());
+  std::filesystem::remove(path);
+  EXPECT_EQ(configToml(back), text);
+  for (const ConfigKey& k : configKeys()) EXPECT_EQ(configValue(back, k.key), configValue(c, k.key)) << k.key;
 }
 
 // An out-of-range or mistyped value is refused with the same message from a file
