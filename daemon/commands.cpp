@@ -114,6 +114,21 @@ std::optional<std::string> recordedFile(const RawReference& ref, const std::opti
   return checkedReference(where, "replay: the " + what);
 }
 
+// The recorded configuration for a replay on this machine: what it processed with, but
+// not where it listened, what it drove or sent (the suite's outputs, its PACS, its
+// ports: this machine's defaults), then the command line's keys over it.
+Config replayedConfig(const std::string& path, const std::vector<std::pair<std::string, std::string>>& overrides) {
+  Config c = loadConfig(path);
+  const Config here;
+  for (const ConfigKey& k : configKeys())
+    for (const char* prefix : {"input.", "output.", "biplane.input.", "biplane.output.", "http.", "igtl.", "pacs.",
+                               "sim.devices.", "record.raw"})
+      if (k.key.starts_with(prefix)) setConfigValue(c, k.key, configValue(here, k.key), "replay");
+  for (const auto& [key, value] : overrides) setConfigValue(c, key, value, "command line");
+  resolveConfig(c);
+  return c;
+}
+
 }  // namespace
 
 // carmd replay DIR: a black-box recording with its own configuration (the command
@@ -129,7 +144,7 @@ int replayRaw(const RunFlags& flags, const std::string& dir, const std::optional
     spdlog::warn("replay {}: the recording did not end cleanly (no end.json): it plays up to its last whole frame", dir);
   ReplayOptions replay;
   replay.raw = rec;
-  replay.run = RunOptions{loadConfig(rec->config_path.string(), overridesFrom(flags)), flags.record_dir,
+  replay.run = RunOptions{replayedConfig(rec->config_path.string(), overridesFrom(flags)), flags.record_dir,
                           flags.overwrite, {}, {}};
   if (!flags.frames) replay.run.config.run.frames = 0;  // the whole recording
   replay.run.raw_record_dir = flags.raw_record_dir;

@@ -204,14 +204,8 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
   if (config.registration.tracking)
     tracker = std::make_unique<RegistrationTracker>(model, p.world.machine_pose, config.tracker);
 
-  // Created last, once everything that can fail at start-up has started.
-  std::unique_ptr<Recorder> recorder;
-  if (options.record_dir) {
-    recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite, config.record);
-    const Recorder* r = recorder.get();
-    p.devices.push_back({"recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
-  }
-  // The black-box recording of the inputs, in its own directory.
+  // Created last, once everything that can fail at start-up has started: the black-box
+  // recording of the inputs (its own directory), then the recording of the output.
   std::unique_ptr<RawRecorder> raw;
   std::optional<std::string> raw_dir = options.raw_record_dir;
   if (!raw_dir && config.record.raw) {
@@ -232,6 +226,12 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
     raw = std::make_unique<RawRecorder>(*raw_dir, options.overwrite, start, config.record);
     const RawRecorder* r = raw.get();
     p.devices.push_back({"raw_recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
+  }
+  std::unique_ptr<Recorder> recorder;
+  if (options.record_dir) {
+    recorder = std::make_unique<Recorder>(*options.record_dir, options.overwrite, config.record);
+    const Recorder* r = recorder.get();
+    p.devices.push_back({"recording", [r] { return r->status(); }, [r] { return r->countersJson(); }});
   }
   // The recorders' reports go before the recorders do (the pipeline outlives this run).
   struct DropRecordingReport {
@@ -333,7 +333,9 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       // Plane A's frames drive the loop; plane B's newest frame goes with each.
       std::optional<Frame> fa;
       if (step) {
-        p.step_clock->advanceTo(p.pacer->origin() + p.step_time(k));
+        const TimeNs t_step = p.pacer->origin() + p.step_time(k);
+        if (raw) raw->step(t_step);
+        p.step_clock->advanceTo(t_step);
         fa = a.frames.take();
         if (!fa && a.frames.closed()) break;
       } else {
@@ -367,24 +369,28 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       {
         const std::string plane_name = fa ? a.plane.name : b->plane.name;
         const std::uint64_t seq = fa ? fa->sequence : fb->sequence;
-        auto apply = [&](const RecordedControl& c) {
+        // Applied and recorded with this turn's frame (a replay recorded again keeps them).
+        auto apply = [&](RecordedControl c) {
+          c.plane = plane_name;
+          c.seq = seq;
+          if (raw) raw->control(c);
           const ControlApplied done = applyControl(c, drawn, mirror, shown_pose);
           applied += done.mirror_commands;
           commands_applied_total += done.mirror_commands;
           if (done.soi_model_mm)
             for (PlaneLoop& pl : planes) pl.compositor.setSpotOfInterest(*done.soi_model_mm);
         };
-        while (next_control < control_script.size() && control_script[next_control].plane == plane_name &&
-               control_script[next_control].seq <= seq)
+        // A recorded request is due once its own plane's frame of this turn is the one
+        // it was applied before, or later.
+        auto due = [&](const RecordedControl& c) {
+          if (c.plane == a.plane.name) return fa && fa->sequence >= c.seq;
+          return b && fb && c.plane == b->plane.name && fb->sequence >= c.seq;
+        };
+        while (next_control < control_script.size() && due(control_script[next_control]))
           apply(control_script[next_control++]);
         if (live) {
           RecordedControl c = takeControl(live->control);
-          if (!c.settings.empty() || !c.mirror.empty() || c.soi_mm) {
-            c.plane = plane_name;
-            c.seq = seq;
-            if (raw) raw->control(c);
-            apply(c);
-          }
+          if (!c.settings.empty() || !c.mirror.empty() || c.soi_mm) apply(std::move(c));
         }
       }
       // The mirror moves by the input stamped up to this instant (plane A's, else B's).

@@ -14,13 +14,16 @@
 //                           frame is on disk, so after a crash every line has its frame.
 //   DIR/angulation-A.jsonl  every C-arm sample: {"t_ns", Angulation's fields}
 //   DIR/inputs.jsonl        every mirror input event (HID, the script): {"t_ns", "action", "a", "b"}
+//   DIR/steps.jsonl         a step run's loop turns {"t_ns"}: the replay steps at the same times
 //   DIR/control.jsonl       the room's requests (HTTP, OpenIGTLink) as the loop applied them,
 //                           each with the frame it was applied before: {"plane", "seq", ...}
 //   DIR/end.json            written last: the counters. Missing: the run did not end
 //                           cleanly, and the recording plays up to its last indexed frame.
-// Planes B's files are plane-B.*, angulation-B.jsonl. This file holds the line formats,
-// both ways, so the recorder and the replay cannot disagree.
+// Plane B's files are plane-B.*, angulation-B.jsonl. This file holds the line formats,
+// both ways, and the recording read back (manifest and lines, checked), so the recorder
+// (raw_recorder.hpp) and the replay (raw_replay.hpp) cannot disagree.
 #include <Eigen/Core>
+#include <filesystem>
 #include <cstdint>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -75,9 +78,52 @@ MirrorInput rawInputLine(const nlohmann::json& j, const std::string& where);
 RecordedControl rawControlLine(const nlohmann::json& j, const std::string& where);
 Detector detectorFromJson(const nlohmann::json& j, const std::string& where);
 
-// Every whole line of a JSON-lines file, parsed; a last line cut short (a crash while it
-// was written) is left out. Throws RawRecordingError for a bad line before the last.
-std::vector<nlohmann::json> readJsonLines(const std::string& path);
+// Every whole line of a JSON-lines file, parsed, with its line number; a last line
+// without its newline (a crash while it was written) is left out. Throws
+// RawRecordingError naming the file and line for a line that is not JSON.
+struct JsonLine {
+  std::size_t number = 0;
+  nlohmann::json value;
+};
+std::vector<JsonLine> readJsonLines(const std::string& path);
+
+struct RawRecordingPlane {
+  std::string name;
+  Detector detector;
+  std::filesystem::path video;
+  std::vector<RawFrameLine> frames;  // the index: the frames on disk
+  std::vector<Timed<Angulation>> angulation;
+};
+
+// A model or volume the recording refers to; no path: the simulator's phantom.
+struct RawReference {
+  std::optional<std::string> path;
+  std::string sha256;
+};
+
+struct RawRecording {
+  std::filesystem::path dir;
+  std::filesystem::path config_path;
+  std::vector<RawRecordingPlane> planes;  // A (and B)
+  TimeNs origin_ns = 0;
+  std::string pacing;   // "step", "realtime": how it was recorded
+  nlohmann::json source;  // the mode and what it read
+  RawReference model, volume;
+  Eigen::Matrix4d machine_pose = Eigen::Matrix4d::Identity();
+  int bits = 8;
+  std::vector<MirrorInput> inputs;
+  std::vector<RecordedControl> control;
+  std::vector<TimeNs> steps_ns;  // a step run's loop turns, in time order (steps.jsonl)
+  bool complete = false;  // end.json is there: the run ended cleanly
+};
+
+// Whether `path` is a directory holding a raw recording (its manifest.json).
+bool isRawRecording(const std::string& path);
+// Reads and checks the manifest and every line file; errors name the file, line and key.
+RawRecording readRawRecording(const std::string& dir);
+// The file a reference names, checked against its recorded SHA-256 (a RawRecordingError
+// naming both when it changed or is gone).
+std::string checkedReference(const RawReference& ref, const std::string& what);
 
 // SHA-256 of a file's bytes, hex; throws RawRecordingError if it cannot be read.
 std::string sha256File(const std::string& path);

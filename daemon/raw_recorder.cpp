@@ -60,7 +60,7 @@ RawRecorder::RawRecorder(std::filesystem::path dir, bool overwrite, const RawRec
   if (overwrite)
     for (const char* name : {"manifest.json", "config.toml", "plane-A.mkv", "plane-A.jsonl", "plane-B.mkv",
                              "plane-B.jsonl", "angulation-A.jsonl", "angulation-B.jsonl", "inputs.jsonl",
-                             "control.jsonl", "end.json"})
+                             "control.jsonl", "steps.jsonl", "end.json"})
       std::filesystem::remove(dir_ / name, ec);
   std::filesystem::create_directories(dir_, ec);
   if (ec) throw RecorderRefused(dir_.string() + ": cannot create: " + ec.message());
@@ -82,6 +82,10 @@ RawRecorder::RawRecorder(std::filesystem::path dir, bool overwrite, const RawRec
   files.push_back("inputs.jsonl");
   control_file_ = static_cast<int>(files.size());
   files.push_back("control.jsonl");
+  if (step_) {
+    steps_file_ = static_cast<int>(files.size());
+    files.push_back("steps.jsonl");
+  }
   counters_.frames.assign(planes_.size(), 0);
   counters_.frames_dropped.assign(planes_.size(), 0);
   counters_.frames_lost.assign(planes_.size(), 0);
@@ -98,6 +102,7 @@ RawRecorder::RawRecorder(std::filesystem::path dir, bool overwrite, const RawRec
       {"planes", planes},
       {"inputs", "inputs.jsonl"},
       {"control", "control.jsonl"},
+      {"steps", step_ ? nlohmann::json("steps.jsonl") : nlohmann::json()},
       {"origin_ns", start.origin_ns},
       {"pacing", start.step ? "step" : "realtime"},
       {"source", start.source},
@@ -133,24 +138,42 @@ RawRecorder::~RawRecorder() {
 
 void RawRecorder::frame(std::size_t plane, const Frame& f) {
   if (plane >= planes_.size()) return;
+  const auto limit = static_cast<std::size_t>(options_.raw_queue_frames);
+  bool room = true;
+  {
+    std::unique_lock lock(queue_mutex_);
+    // Real time: never wait for the disk (the source must not block). Step mode waits
+    // for room: virtual time does not run away, and memory stays bounded.
+    if (step_) queue_cv_.wait(lock, [&] { return frames_queued_ < limit || stopped_writing_ || worker_.stopping(); });
+    room = frames_queued_ < limit;
+    if (room) ++frames_queued_;
+  }
+  const auto count = [&](std::vector<std::uint64_t> RawRecordCounters::*which) {
+    std::lock_guard lock(mutex_);
+    ++(counters_.*which)[plane];
+  };
   if (stopped_writing_) {
-    std::lock_guard lock(mutex_);
-    ++counters_.frames_lost[plane];
-    return;
+    if (room) frameDone();
+    return count(&RawRecordCounters::frames_lost);
   }
-  // Real time: never wait for the disk (the source must not block); step mode waits.
-  if (!step_ && frames_queued_.load() >= static_cast<std::size_t>(options_.raw_queue_frames)) {
-    std::lock_guard lock(mutex_);
-    ++counters_.frames_dropped[plane];
-    return;
-  }
-  ++frames_queued_;
+  if (!room) return count(&RawRecordCounters::frames_dropped);
   Item item = FrameItem{plane, f};
   if ((step_ ? worker_.submit(std::move(item)) : worker_.trySubmit(std::move(item))) == 0) {
-    --frames_queued_;
-    std::lock_guard lock(mutex_);
-    ++counters_.frames_dropped[plane];
+    frameDone();
+    count(&RawRecordCounters::frames_dropped);
   }
+}
+
+void RawRecorder::frameDone() {
+  {
+    std::lock_guard lock(queue_mutex_);
+    --frames_queued_;
+  }
+  queue_cv_.notify_all();
+}
+
+void RawRecorder::step(TimeNs t_ns) {
+  if (steps_file_ >= 0) submitLine(steps_file_, nlohmann::json{{"t_ns", t_ns}}.dump() + "\n");
 }
 
 void RawRecorder::submitLine(int file, std::string line) {
@@ -189,6 +212,7 @@ void RawRecorder::lose(const std::string& why) {
     spdlog::error("raw recording {}: {}", dir_.string(), why);
     cell_.set(DeviceState::Lost, why);
   }
+  queue_cv_.notify_all();
 }
 
 bool RawRecorder::appendLine(int file, const std::string& line) {
@@ -213,8 +237,14 @@ bool RawRecorder::appendLine(int file, const std::string& line) {
 
 void RawRecorder::write(Item& item) {
   if (auto* f = std::get_if<FrameItem>(&item)) {
-    writeFrame(*f);
-    --frames_queued_;
+    try {
+      writeFrame(*f);
+    } catch (const std::exception& e) {  // nothing escapes the worker: the frame is lost, counted
+      lose(e.what());
+      std::lock_guard lock(mutex_);
+      ++counters_.frames_lost[f->plane];
+    }
+    frameDone();
     return;
   }
   auto& l = std::get<LineItem>(item);
@@ -265,13 +295,17 @@ void RawRecorder::writeFrame(FrameItem& item) {
   }
   if (!appendLine(plane.index_file, rawLine(RawFrameLine{f.sequence, f.t_capture_ns, f.corrupt}).dump() + "\n"))
     return lost();
-  std::lock_guard lock(mutex_);
-  ++counters_.frames[item.plane];
+  {
+    std::lock_guard lock(mutex_);
+    ++counters_.frames[item.plane];
+  }
+  if (cell_.state() != DeviceState::Running && !stopped_writing_) cell_.set(DeviceState::Running);
 }
 
 void RawRecorder::finish() {
   if (worker_.stopping() && cell_.state() == DeviceState::Stopped) return;
   worker_.stop(/*finish_queued=*/true);
+  queue_cv_.notify_all();
   for (auto& plane : planes_) {
     try {
       if (plane->video) plane->video->close();

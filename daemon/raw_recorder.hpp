@@ -9,6 +9,7 @@
 // its error as the device state and the run goes on; what it could not keep is counted.
 #include <Eigen/Core>
 #include <atomic>
+#include <condition_variable>
 #include <cstdint>
 #include <filesystem>
 #include <memory>
@@ -79,6 +80,8 @@ class RawRecorder {
   void angulation(std::size_t plane, const Timed<Angulation>& sample);
   void input(const MirrorInput& event);
   void control(const RecordedControl& applied);
+  // Step mode: the loop's turn at virtual time t (the replay steps the same way).
+  void step(TimeNs t_ns);
   // Writes what is queued, closes the videos, then end.json.
   void finish();
 
@@ -94,6 +97,7 @@ class RawRecorder {
   struct Plane;
   void write(Item& item);
   void writeFrame(FrameItem& item);
+  void frameDone();  // a queued frame was written or given up
   bool appendLine(int file, const std::string& line);
   bool withinLimit(std::uint64_t more);
   void lose(const std::string& why);
@@ -105,8 +109,10 @@ class RawRecorder {
   TimeNs origin_ns_ = 0;
   std::vector<std::unique_ptr<Plane>> planes_;
   std::vector<int> fds_;  // the JSON-lines files: planes' indexes and angulation, inputs, control
-  int inputs_file_ = 0, control_file_ = 0;
-  std::atomic<std::size_t> frames_queued_{0};
+  int inputs_file_ = 0, control_file_ = 0, steps_file_ = -1;
+  std::mutex queue_mutex_;  // step mode waits on it for room for a frame
+  std::condition_variable queue_cv_;
+  std::size_t frames_queued_ = 0;  // under queue_mutex_
   std::atomic<bool> stopped_writing_{false};  // the limit or an error: nothing more is written
   DeviceStatusCell cell_;
   mutable std::mutex mutex_;

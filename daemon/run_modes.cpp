@@ -314,8 +314,12 @@ int runRawReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   config.sim.fluoro.bits = rec.bits;
   config.biplane.enabled = rec.planes.size() == 2;
   PipelineBuilder build(options);
+  // The world as the recorded mode built it: the simulator's (its phantom, spots and
+  // volume, from the configuration's seed) or the suite's and a replay's (the files).
+  const bool simulated = rec.source.value("source", "") == "simulator";
+  if (!simulated && !replay.model) throw RawRecordingError(rec.dir.string() + ": the recording names no model file");
   std::shared_ptr<const sim::Scenario> scenario;
-  if (!replay.model || (config.overlay.renderer == OverlayRenderer::Gl && !options.volume)) {
+  if (simulated) {
     scenario = simulatedScenario(config);
     build.keep(scenario);
   }
@@ -327,9 +331,13 @@ int runRawReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
   build.pacing(step, step ? std::optional(rec.origin_ns) : std::nullopt);
 
   const std::string about_dir = rec.dir.string();
+  if (rec.planes[0].frames.empty()) throw RawRecordingError(about_dir + ": plane A has no recorded frames");
+  // Step mode turns when the recorded step run turned, else at plane A's frames.
   std::vector<TimeNs> offsets;
-  for (const RawFrameLine& f : rec.planes[0].frames) offsets.push_back(f.t_ns - rec.origin_ns);
-  if (offsets.empty()) throw RawRecordingError(about_dir + ": plane A has no recorded frames");
+  if (!rec.steps_ns.empty())
+    for (TimeNs t : rec.steps_ns) offsets.push_back(t - rec.origin_ns);
+  else
+    for (const RawFrameLine& f : rec.planes[0].frames) offsets.push_back(f.t_ns - rec.origin_ns);
   build.frames(build.reported<Frame>("capture", "replay of " + about_dir + " plane A", "frames",
                                      std::make_unique<RawFrameSource>(rec, 0, build.pacer())),
                [offsets](std::uint64_t k) {

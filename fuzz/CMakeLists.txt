@@ -37,9 +37,9 @@ target_link_libraries(carmd_fuzz_registration PUBLIC carmd_core
 
 set(_m ${PROJECT_SOURCE_DIR}/daemon)
 add_library(carmd_fuzz_daemon STATIC
-  ${_m}/config.cpp ${_m}/igtl_reader.cpp ${_m}/igtl_messages.cpp)
+  ${_m}/config.cpp ${_m}/igtl_reader.cpp ${_m}/igtl_messages.cpp ${_m}/raw_format.cpp)
 target_link_libraries(carmd_fuzz_daemon PUBLIC carmd_core spdlog::spdlog tomlplusplus::tomlplusplus
-                      nlohmann_json::nlohmann_json OpenIGTLink ${OpenCV_LIBS})
+                      nlohmann_json::nlohmann_json OpenIGTLink ${OpenCV_LIBS} OpenSSL::Crypto)
 target_include_directories(carmd_fuzz_daemon SYSTEM PUBLIC ${OpenIGTLink_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_link_directories(carmd_fuzz_daemon PUBLIC ${OpenIGTLink_LIBRARY_DIRS})
 
@@ -78,6 +78,7 @@ carmd_fuzz(http_settings LIBS carmd_fuzz_http)
 carmd_fuzz(http_mirror LIBS carmd_fuzz_http)
 carmd_fuzz(pacs_received LIBS carmd_fuzz_drivers)
 carmd_fuzz(angulation_track LIBS carmd_fuzz_drivers)
+carmd_fuzz(raw_recording LIBS carmd_fuzz_daemon)
 
 get_property(_targets GLOBAL PROPERTY CARMD_FUZZ_TARGETS)
 add_custom_target(fuzz_all DEPENDS ${_targets})

@@ -19,7 +19,7 @@ seconds=${1:?usage: bash scripts/fuzz.sh SECONDS [TARGET...]}
 shift
 all_targets=(angulation_serial angulation_udp hid_descriptor hid_recording config xa_run
              volume_metaimage volume_nrrd volume_nifti volume_dicom vtk_legacy vtk_xml
-             igtl http_settings http_mirror pacs_received angulation_track)
+             igtl http_settings http_mirror pacs_received angulation_track raw_recording)
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=("${all_targets[@]}")
 for t in "${targets[@]}"; do

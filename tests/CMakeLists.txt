@@ -35,7 +35,7 @@ gtest_discover_tests(carmd_config_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS u
 # targets' own harness code (built here without libFuzzer), and the hand-written seeds.
 set(CARMD_FUZZ_HARNESSES angulation_serial angulation_udp hid_descriptor hid_recording config xa_run
     volume_metaimage volume_nrrd volume_nifti volume_dicom vtk_legacy vtk_xml igtl http_settings http_mirror
-    pacs_received angulation_track support)
+    pacs_received angulation_track raw_recording support)
 list(TRANSFORM CARMD_FUZZ_HARNESSES REPLACE "(.+)" "${PROJECT_SOURCE_DIR}/fuzz/fuzz_\\1.cpp")
 add_executable(carmd_fuzz_regression_tests test_fuzz_regressions.cpp ${CARMD_FUZZ_HARNESSES})
 target_link_libraries(carmd_fuzz_regression_tests PRIVATE carmd_daemon DCMTK::DCMTK GTest::gtest_main)

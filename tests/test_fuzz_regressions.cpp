@@ -15,7 +15,7 @@
 #define CARMD_FUZZ_TARGETS(X)                                                                                     \
   X(angulation_serial) X(angulation_udp) X(hid_descriptor) X(hid_recording) X(config) X(xa_run)                  \
   X(volume_metaimage) X(volume_nrrd) X(volume_nifti) X(volume_dicom) X(vtk_legacy) X(vtk_xml) X(igtl)            \
-  X(http_settings) X(http_mirror) X(pacs_received) X(angulation_track)
+  X(http_settings) X(http_mirror) X(pacs_received) X(angulation_track) X(raw_recording)
 
 #define CARMD_DECLARE(name) int carmd_fuzz_##name(const std::uint8_t* data, std::size_t size);
 CARMD_FUZZ_TARGETS(CARMD_DECLARE)
