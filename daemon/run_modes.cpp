@@ -275,7 +275,12 @@ int runVideoReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
     angulation = *video.track_path + " (" + std::to_string(track.size()) + " samples)";
     build.angulation(build.reported<Timed<Angulation>>(
         "angulation", "track " + *video.track_path, "samples",
-        std::make_unique<drivers::TrackReplayAngulationSource>(*video.track_path, std::move(track), build.pacer())));
+        std::make_unique<drivers::TrackReplayAngulationSource>(
+            *video.track_path, std::move(track), build.pacer(),
+            // As many loops as the video plays (--frames beyond its length loops it).
+            config.run.frames > 0 ? (static_cast<std::uint64_t>(config.run.frames) + offsets.size() - 1) / offsets.size()
+                                  : 1,
+            drivers::replayTime(offsets, offsets.size()))));
   } else {
     spdlog::warn("replay {}: no --angulation track: the overlay is never live (no angulation)", video.path);
     build.angulation(std::make_unique<IdleSource<Timed<Angulation>>>("no angulation track"));

@@ -69,20 +69,23 @@ std::optional<Frame> VideoReplayFrameSource::next() {
 }
 
 TrackReplayAngulationSource::TrackReplayAngulationSource(std::string path, std::vector<TrackSample> track,
-                                                         Pacer& pacer)
-    : PacedSource(pacer), path_(std::move(path)), track_(std::move(track)) {}
+                                                         Pacer& pacer, std::uint64_t loops, TimeNs loop_ns)
+    : PacedSource(pacer), path_(std::move(path)), track_(std::move(track)), loops_(std::max<std::uint64_t>(1, loops)),
+      loop_ns_(loop_ns) {}
 
 std::optional<Timed<Angulation>> TrackReplayAngulationSource::next() {
-  if (k_ >= track_.size()) {
+  if (track_.empty() || k_ >= loops_ * track_.size()) {
     finish();
     return std::nullopt;
   }
-  const TimeNs t = pacer_.origin() + track_[k_].t_ns;
+  const TrackSample& sample = track_[k_ % track_.size()];
+  const TimeNs t = pacer_.origin() + static_cast<TimeNs>(k_ / track_.size()) * loop_ns_ + sample.t_ns;
   if (!pacer_.waitUntil(std::max(t - kAngulationLeadNs, pacer_.origin()))) {
     finish();
     return std::nullopt;
   }
-  return Timed<Angulation>{t, track_[k_++].angulation};
+  ++k_;
+  return Timed<Angulation>{t, sample.angulation};
 }
 
 }  // namespace carmd::drivers

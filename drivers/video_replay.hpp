@@ -41,7 +41,10 @@ class VideoReplayFrameSource final : public Source<Frame>, private PacedSource {
 
 class TrackReplayAngulationSource final : public Source<Timed<Angulation>>, private PacedSource {
  public:
-  TrackReplayAngulationSource(std::string path, std::vector<TrackSample> track, Pacer& pacer);
+  // `loops` times the track, each loop `loop_ns` after the one before (the video's own
+  // loop length, replayTime(offsets, n)), so that a looped video keeps its geometry.
+  TrackReplayAngulationSource(std::string path, std::vector<TrackSample> track, Pacer& pacer,
+                              std::uint64_t loops = 1, TimeNs loop_ns = 0);
   std::string name() const override { return "angulation-track:" + path_; }
   std::optional<Timed<Angulation>> next() override;
   void stop() override { pacer_.stop(); }
@@ -49,7 +52,9 @@ class TrackReplayAngulationSource final : public Source<Timed<Angulation>>, priv
  private:
   std::string path_;
   std::vector<TrackSample> track_;
-  std::size_t k_ = 0;
+  std::uint64_t loops_;
+  TimeNs loop_ns_;
+  std::uint64_t k_ = 0;
 };
 
 }  // namespace carmd::drivers

@@ -472,6 +472,14 @@ TEST(Cli, AGeRunReplayedAsAVideoWithItsTrackGivesTheDicomReplaysFrames) {
   EXPECT_NE(readJson(dir / "untracked" / "summary.json")["angulation"].get<std::string>().find("no --angulation track"),
             std::string::npos);
 
+  // Looped past its end (--frames), the track loops with the video: every frame still live.
+  const auto looped = runCarmd("replay " + video + " --angulation " + track + " --pixel-spacing " + spacing + common +
+                               " --frames 40 --set registration.tracking=false --record " + (dir / "looped").string());
+  ASSERT_EQ(looped.exit_code, 0) << looped.output;
+  const auto l = readJsonl(dir / "looped" / "frames.jsonl");
+  ASSERT_EQ(l.size(), 40u);
+  for (const auto& rec : l) EXPECT_EQ(rec["overlay_state"], "live") << rec["seq"] << " " << rec["overlay_reason"];
+
   const auto nopose = runCarmd("replay " + video + " --model " + model);
   EXPECT_EQ(nopose.exit_code, 2) << nopose.output;
   EXPECT_NE(nopose.output.find("--pose"), std::string::npos) << nopose.output;

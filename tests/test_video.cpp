@@ -92,7 +92,8 @@ TEST(VideoFile, Ffv1WrittenHereReadsBackBitForBitWithItsTimesAndDepth) {
 // losslessly (FFV1) so the luma that goes in is known: its range says how it reads.
 void writeYuvVideo(const std::string& path, const std::vector<std::vector<std::uint16_t>>& lumas, int w, int h,
                    AVColorRange range, AVPixelFormat format = AV_PIX_FMT_YUV420P) {
-  const bool wide = format != AV_PIX_FMT_YUV420P;  // 16 bits, little-endian
+  const bool rgb = format == AV_PIX_FMT_BGR0;  // a screen recording's RGB: R = G = B = the value
+  const bool wide = format == AV_PIX_FMT_YUV420P16LE;  // 16 bits, little-endian
   AVFormatContext* fmt = nullptr;
   ASSERT_GE(avformat_alloc_output_context2(&fmt, nullptr, "matroska", path.c_str()), 0);
   const AVCodec* codec = avcodec_find_encoder(AV_CODEC_ID_FFV1);
@@ -127,14 +128,17 @@ void writeYuvVideo(const std::string& path, const std::vector<std::vector<std::u
       for (int col = 0; col < w; ++col) {
         const std::uint16_t y = lumas[k][static_cast<std::size_t>(r) * w + col];
         std::uint8_t* at = f->data[0] + r * f->linesize[0];
-        if (wide) {
+        if (rgb) {
+          std::fill_n(at + 4 * col, 3, static_cast<std::uint8_t>(y));
+          at[4 * col + 3] = 0;
+        } else if (wide) {
           at[2 * col] = static_cast<std::uint8_t>(y & 0xff);
           at[2 * col + 1] = static_cast<std::uint8_t>(y >> 8);
         } else {
           at[col] = static_cast<std::uint8_t>(y);
         }
       }
-    for (int p = 1; p < 3; ++p)
+    for (int p = 1; p < 3 && !rgb; ++p)
       for (int r = 0; r < h / 2; ++r) std::fill_n(f->data[p] + r * f->linesize[p], (wide ? 2 : 1) * w / 2, 128 + 40 * (p == 1 ? 1 : -1));
     f->pts = static_cast<std::int64_t>(k) * 40;
     avcodec_send_frame(c, f);
@@ -178,6 +182,29 @@ TEST(VideoFile, YuvGivesItsLumaStretchedFromTheVideoRangeOrAsStoredAtFullRange) 
         ASSERT_EQ(d->image.pixels[i], expect) << "frame " << k << " pixel " << i << " luma " << y;
       }
     }
+  }
+}
+
+// RGB (a screen recording kept as RGB) goes through libswscale to grey: a grey picture
+// keeps its values, black stays black and white white (full range, not video range).
+TEST(VideoFile, RgbIsConvertedToGreyKeepingTheWholeRange) {
+  TempDir tmp;
+  const int w = 64, h = 32;
+  std::vector<std::vector<std::uint16_t>> values(2, std::vector<std::uint16_t>(static_cast<std::size_t>(w) * h));
+  for (std::size_t i = 0; i < values[0].size(); ++i) {
+    values[0][i] = static_cast<std::uint16_t>(i % 256);          // every value, a ramp
+    values[1][i] = static_cast<std::uint16_t>((i * 37) % 256);  // and scattered
+  }
+  const std::string path = tmp.path("rgb.mkv");
+  writeYuvVideo(path, values, w, h, AVCOL_RANGE_JPEG, AV_PIX_FMT_BGR0);
+  VideoReader reader(path);
+  EXPECT_EQ(reader.info().pixel_format, "bgr0");
+  EXPECT_EQ(reader.info().bits, 8);
+  for (std::size_t k = 0; k < values.size(); ++k) {
+    const auto d = reader.next();
+    ASSERT_TRUE(d);
+    for (std::size_t i = 0; i < values[k].size(); ++i)
+      ASSERT_NEAR(d->image.pixels[i], values[k][i], 1) << "frame " << k << " pixel " << i;
   }
 }
 
@@ -416,6 +443,20 @@ TEST(VideoReplay, FramesAndSamplesComeAtTheirRecordedTimes) {
   ASSERT_EQ(seen.size(), 2u);
   EXPECT_EQ(seen[0].t_ns, clock2.origin() - kNsPerS);
   EXPECT_EQ(seen[1].t_ns, clock2.origin() + 60 * kNsPerMs);
+
+  // Looped with the video: each loop's samples one loop length later, as its frames.
+  StepClock clock3;
+  track[0].t_ns = 0;
+  TrackReplayAngulationSource looped("track", track, clock3, 2, replayTime(times, 3));
+  seen.clear();
+  std::thread looped_reader([&] {
+    while (auto s = looped.next()) seen.push_back(*s);
+  });
+  clock3.advanceTo(clock3.origin() + 400 * kNsPerMs);
+  looped_reader.join();
+  ASSERT_EQ(seen.size(), 4u);
+  const std::vector<TimeNs> sample_ms = {0, 60, 150, 210};
+  for (std::size_t i = 0; i < 4; ++i) EXPECT_EQ(seen[i].t_ns, clock3.origin() + sample_ms[i] * kNsPerMs) << i;
 }
 
 }  // namespace
