@@ -3,6 +3,7 @@ add_library(carmd_daemon
   compositor.cpp
   frame_record.cpp
   recorder.cpp
+  line_file.cpp
   # the black-box recording of every input (raw_format.hpp) and its replay
   raw_format.cpp
   raw_recorder.cpp

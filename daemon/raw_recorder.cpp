@@ -1,8 +1,6 @@
 #include "daemon/raw_recorder.hpp"
 
-#include <fcntl.h>
 #include <spdlog/spdlog.h>
-#include <unistd.h>
 
 #include <cerrno>
 #include <cstring>
@@ -113,10 +111,11 @@ RawRecorder::RawRecorder(std::filesystem::path dir, bool overwrite, const RawRec
   };
   writeAtomically(dir_ / "config.toml", configToml(start.config));
   for (const std::string& f : files) {
-    const auto path = dir_ / f;
-    const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_APPEND | O_CLOEXEC, 0644);
-    if (fd < 0) throw RecorderError(path.string() + ": cannot open for writing: " + std::strerror(errno));
-    fds_.push_back(fd);
+    try {
+      lines_.emplace_back(dir_ / f);
+    } catch (const std::runtime_error& e) {
+      throw RecorderError(e.what());
+    }
   }
   writeAtomically(dir_ / "manifest.json", manifest.dump(2) + "\n");
   cell_.opened();
@@ -132,8 +131,6 @@ RawRecorder::~RawRecorder() {
   } catch (const std::exception& e) {
     spdlog::error("raw recording {}: {}", dir_.string(), e.what());
   }
-  for (int fd : fds_)
-    if (fd >= 0) ::close(fd);
 }
 
 void RawRecorder::frame(std::size_t plane, const Frame& f) {
@@ -216,19 +213,10 @@ void RawRecorder::lose(const std::string& why) {
 }
 
 bool RawRecorder::appendLine(int file, const std::string& line) {
-  const int fd = fds_[static_cast<std::size_t>(file)];
-  const off_t before = ::lseek(fd, 0, SEEK_END);
-  std::size_t done = 0;
-  while (done < line.size()) {
-    const ssize_t n = ::write(fd, line.data() + done, line.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const int e = n < 0 ? errno : ENOSPC;
-      if (done > 0 && before >= 0) [[maybe_unused]] const int cut = ::ftruncate(fd, before);  // whole lines only
-      lose("writing " + (dir_ / "").string() + " failed: " + std::strerror(e));
-      return false;
-    }
-    done += static_cast<std::size_t>(n);
+  LineFile& out = lines_[static_cast<std::size_t>(file)];
+  if (!out.append(line)) {
+    lose("writing " + (dir_ / "").string() + " failed: " + std::strerror(errno));
+    return false;
   }
   std::lock_guard lock(mutex_);
   counters_.bytes += line.size();
@@ -313,8 +301,7 @@ void RawRecorder::finish() {
       lose(e.what());
     }
   }
-  for (int fd : fds_)
-    if (fd >= 0) ::fsync(fd);
+  for (LineFile& f : lines_) f.close();
   const DeviceStatus st = status();
   nlohmann::json end = countersJson();
   end["complete"] = !stopped_writing_.load();

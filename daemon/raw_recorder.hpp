@@ -24,6 +24,7 @@
 #include "core/image.hpp"
 #include "core/worker.hpp"
 #include "daemon/config.hpp"
+#include "daemon/line_file.hpp"
 #include "daemon/raw_format.hpp"
 
 namespace carmd {
@@ -108,7 +109,7 @@ class RawRecorder {
   bool step_ = false;
   TimeNs origin_ns_ = 0;
   std::vector<std::unique_ptr<Plane>> planes_;
-  std::vector<int> fds_;  // the JSON-lines files: planes' indexes and angulation, inputs, control
+  std::vector<LineFile> lines_;  // planes' indexes and angulation, inputs, control, steps
   int inputs_file_ = 0, control_file_ = 0, steps_file_ = -1;
   std::mutex queue_mutex_;  // step mode waits on it for room for a frame
   std::condition_variable queue_cv_;

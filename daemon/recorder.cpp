@@ -1,6 +1,5 @@
 #include "daemon/recorder.hpp"
 
-#include <fcntl.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -41,9 +40,11 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite, RecordOptions opti
   }
   std::filesystem::create_directories(dir_ / "frames", ec);
   if (ec) throw RecorderRefused(dir_.string() + ": cannot create: " + ec.message());
-  const auto jsonl = dir_ / "frames.jsonl";
-  jsonl_fd_ = ::open(jsonl.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_APPEND | O_CLOEXEC, 0644);
-  if (jsonl_fd_ < 0) throw RecorderError(jsonl.string() + ": cannot open for writing: " + std::strerror(errno));
+  try {
+    jsonl_ = LineFile(dir_ / "frames.jsonl");
+  } catch (const std::runtime_error& e) {
+    throw RecorderError(e.what());
+  }
   cell_.opened();
   worker_.start({.handle = [this](Item& item, std::uint64_t version) -> std::optional<std::monostate> {
     encode(item, version - 1);  // versions count from 1, the files from 0
@@ -54,29 +55,10 @@ Recorder::Recorder(std::filesystem::path dir, bool overwrite, RecordOptions opti
 // Whatever is queued is still written.
 Recorder::~Recorder() {
   worker_.stop(/*finish_queued=*/true);
-  if (jsonl_fd_ >= 0) ::close(jsonl_fd_);
 }
 
 void Recorder::write(cv::Mat bgr, FrameRecord record) {
   worker_.submit({std::move(bgr), std::move(record)});  // waits while kMaxQueued are queued
-}
-
-bool Recorder::appendLine(const std::string& line) {
-  std::size_t done = 0;
-  while (done < line.size()) {
-    const ssize_t n = ::write(jsonl_fd_, line.data() + done, line.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const int e = n < 0 ? errno : ENOSPC;
-      // A crash or SIGKILL still leaves only whole lines: cut what this one left.
-      if (done > 0) [[maybe_unused]] const int cut = ::ftruncate(jsonl_fd_, static_cast<off_t>(jsonl_bytes_));
-      errno = e;
-      return false;
-    }
-    done += static_cast<std::size_t>(n);
-  }
-  jsonl_bytes_ += line.size();
-  return true;
 }
 
 void Recorder::encode(Item& item, std::uint64_t index) {
@@ -101,7 +83,7 @@ void Recorder::encode(Item& item, std::uint64_t index) {
       std::filesystem::remove(png, ec);  // no half-written PNG stays behind
     }
   }
-  const bool line_ok = appendLine(toJson(item.record).dump() + '\n');
+  const bool line_ok = jsonl_.append(toJson(item.record).dump() + '\n');
   if (!line_ok) failure = (dir_ / "frames.jsonl").string() + ": write failed: " + std::strerror(errno);
   {
     std::lock_guard lock(mutex_);
@@ -119,11 +101,7 @@ void Recorder::encode(Item& item, std::uint64_t index) {
 
 void Recorder::finish(nlohmann::json summary) {
   worker_.stop(/*finish_queued=*/true);
-  if (jsonl_fd_ >= 0) {
-    ::fsync(jsonl_fd_);
-    ::close(jsonl_fd_);
-    jsonl_fd_ = -1;
-  }
+  jsonl_.close();
   const DeviceStatus st = status();
   nlohmann::json& recording = summary["recording"] = countersJson();
   recording.update({{"png_every", options_.png_every}, {"losses", st.losses}, {"last_error", st.last_error}});

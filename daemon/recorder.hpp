@@ -12,6 +12,7 @@
 #include <string>
 
 #include "core/device_status.hpp"
+#include "daemon/line_file.hpp"
 #include "daemon/record_options.hpp"
 #include "core/worker.hpp"
 
@@ -69,12 +70,10 @@ class Recorder {
     FrameRecord record;
   };
   void encode(Item& item, std::uint64_t index);
-  bool appendLine(const std::string& line);  // whole, or not at all
 
   std::filesystem::path dir_;
   RecordOptions options_;
-  int jsonl_fd_ = -1;              // the worker thread's (O_APPEND)
-  std::uint64_t jsonl_bytes_ = 0;  // its length after the last whole line
+  LineFile jsonl_;  // frames.jsonl, the worker thread's
   DeviceStatusCell cell_;
   mutable std::mutex mutex_;
   RecordCounters counters_;

@@ -84,12 +84,20 @@ TEST(RawReplay, AStepRunReplaysToTheSameRecordsAndPictures) {
   const auto realtime = runCarmd("--log-level warn replay " + raw.string() + " --pacing realtime --record " +
                                  (dir / "realtime").string());
   ASSERT_EQ(realtime.exit_code, 0) << realtime.output;
+  // (A loop slower than the frames on a loaded machine drops some: each frame that came
+  // out is matched to its recorded twin by its sequence number.)
   const auto c = readJsonl(dir / "realtime" / "frames.jsonl");
-  ASSERT_EQ(c.size(), a.size());
-  for (std::size_t i = 1; i < c.size(); ++i)
-    EXPECT_EQ(c[i]["t_capture_ns"].get<std::int64_t>() - c[0]["t_capture_ns"].get<std::int64_t>(),
-              a[i]["t_capture_ns"].get<std::int64_t>() - a[0]["t_capture_ns"].get<std::int64_t>())
-        << "frame " << i;
+  ASSERT_FALSE(c.empty());
+  std::map<std::uint64_t, std::int64_t> recorded;
+  for (const json& r : a) recorded[r["seq"].get<std::uint64_t>()] = r["t_capture_ns"].get<std::int64_t>();
+  const std::int64_t first = recorded.at(c[0]["seq"].get<std::uint64_t>());
+  for (const json& r : c)
+    EXPECT_EQ(r["t_capture_ns"].get<std::int64_t>() - c[0]["t_capture_ns"].get<std::int64_t>(),
+              recorded.at(r["seq"].get<std::uint64_t>()) - first)
+        << "frame " << r["seq"];
+  const json realtime_summary = readJson(dir / "realtime" / "summary.json");
+  EXPECT_EQ(realtime_summary["frames_in"], 16);  // every recorded frame was played
+  EXPECT_EQ(realtime_summary["frames_out"].get<std::size_t>() + realtime_summary["dropped"].get<std::size_t>(), 16u);
   fs::remove_all(dir);
 }
 
@@ -97,8 +105,12 @@ TEST(RawReplay, TheRoomsRequestsComeBackAtTheFramesTheyWereAppliedBefore) {
   const fs::path dir = freshDir("raw-control");
   fs::create_directories(dir);
   const fs::path token_file = dir / "token", raw = dir / "raw";
+  // The scripted swing held still: in real time an input event can reach the loop a
+  // frame later than its time says (the thread that delivers it was slow), and the
+  // replay applies it by its time; what is compared here is what the room sent.
   DaemonProcess daemon({"run", "--sim", "--set", "run.pacing=\"realtime\"", "--set", "http.port=0", "--set",
-                        "http.token_file=\"" + token_file.string() + "\"", "--record", (dir / "rec").string(),
+                        "http.token_file=\"" + token_file.string() + "\"", "--set", "mirror.azimuth_amplitude_deg=0",
+                        "--set", "mirror.elevation_amplitude_deg=0", "--record", (dir / "rec").string(),
                         "--record-raw", raw.string()},
                        dir / "log.txt");
   const auto m = daemon.waitForLog(R"(web page and API on http://127\.0\.0\.1:(\d+)/)");
