@@ -136,6 +136,19 @@ class EventQueue : public detail::BoundedRing<T> {
     this->counters_.taken += out.size();
     return out;
   }
+
+  // The oldest `n` events (fewer if fewer have come), whatever their stamps: a replay
+  // applying exactly what the recorded loop applied.
+  std::vector<T> drainFirst(std::size_t n) {
+    std::lock_guard lock(this->mutex_);
+    std::vector<T> out;
+    while (!this->items_.empty() && out.size() < n) {
+      out.push_back(std::move(this->items_.front()));
+      this->items_.pop_front();
+    }
+    this->counters_.taken += out.size();
+    return out;
+  }
 };
 
 template <class T>

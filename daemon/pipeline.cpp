@@ -363,41 +363,50 @@ int runPipeline(const RunOptions& options, Pipeline& p, const std::atomic<bool>&
       const bool pair = fa && fb && std::abs(fb->t_capture_ns - fa->t_capture_ns) <= pair_within_ns;
       paired += pair;
 
-      // The room's changes, between two frames: a replayed recording's, then the
-      // surfaces' (recorded with the frame they were applied before).
+      // What moves the mirror and the settings between two frames: a replayed
+      // recording's requests, then the surfaces', then the input events. In a replay
+      // the events are the ones the recorded loop applied before this frame; else
+      // those stamped up to this instant (plane A's frame, else B's). All of it is
+      // recorded with this turn's frame, in that order.
       std::size_t applied = 0;
       {
-        const std::string plane_name = fa ? a.plane.name : b->plane.name;
-        const std::uint64_t seq = fa ? fa->sequence : fb->sequence;
-        // Applied and recorded with this turn's frame (a replay recorded again keeps them).
-        auto apply = [&](RecordedControl c) {
-          c.plane = plane_name;
-          c.seq = seq;
-          if (raw) raw->control(c);
+        RecordedControl turn;
+        turn.plane = fa ? a.plane.name : b->plane.name;
+        turn.seq = fa ? fa->sequence : fb->sequence;
+        std::size_t scripted_inputs = 0;
+        auto apply = [&](const RecordedControl& c) {
           const ControlApplied done = applyControl(c, drawn, mirror, shown_pose);
           applied += done.mirror_commands;
           commands_applied_total += done.mirror_commands;
           if (done.soi_model_mm)
             for (PlaneLoop& pl : planes) pl.compositor.setSpotOfInterest(*done.soi_model_mm);
+          turn.settings.insert(turn.settings.end(), c.settings.begin(), c.settings.end());
+          turn.mirror.insert(turn.mirror.end(), c.mirror.begin(), c.mirror.end());
+          if (c.soi_mm) turn.soi_mm = c.soi_mm;
         };
-        // A recorded request is due once its own plane's frame of this turn is the one
-        // it was applied before, or later.
+        // A recorded turn is due once its own plane's frame of this turn is the one it
+        // was applied before, or later.
         auto due = [&](const RecordedControl& c) {
           if (c.plane == a.plane.name) return fa && fa->sequence >= c.seq;
           return b && fb && c.plane == b->plane.name && fb->sequence >= c.seq;
         };
-        while (next_control < control_script.size() && due(control_script[next_control]))
-          apply(control_script[next_control++]);
+        while (next_control < control_script.size() && due(control_script[next_control])) {
+          const RecordedControl& c = control_script[next_control++];
+          apply(c);
+          scripted_inputs += c.inputs;
+        }
         if (live) {
           RecordedControl c = takeControl(live->control);
-          if (!c.settings.empty() || !c.mirror.empty() || c.soi_mm) apply(std::move(c));
+          if (!c.empty()) apply(c);
         }
-      }
-      // The mirror moves by the input stamped up to this instant (plane A's, else B's).
-      for (const MirrorInput& e : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns)) {
-        mirror.apply(e);
-        ++applied;
-        ++inputs_applied_total;
+        const std::vector<MirrorInput> events =
+            options.control_script ? inputs.drainFirst(scripted_inputs)
+                                   : inputs.drainUntil(fa ? fa->t_capture_ns : fb->t_capture_ns);
+        for (const MirrorInput& e : events) mirror.apply(e);
+        applied += events.size();
+        inputs_applied_total += events.size();
+        turn.inputs = events.size();
+        if (raw && !turn.empty()) raw->control(turn);
       }
 
       std::vector<RegistrationTracker::Shot> shots;

@@ -51,8 +51,8 @@ T field(const nlohmann::json& j, const char* key, const std::string& where) {
 TimeNs recordedTime(const nlohmann::json& j, const char* key, TimeNs origin, const std::string& where) {
   const auto t = field<TimeNs>(j, key, where);
   constexpr TimeNs kSpan = 100'000 * kNsPerS;
-  const __int128 offset = static_cast<__int128>(t) - origin;
-  if (offset < -kSpan || offset > kSpan)
+  TimeNs offset = 0;
+  if (__builtin_sub_overflow(t, origin, &offset) || offset < -kSpan || offset > kSpan)
     throw RawRecordingError(where + ": \"" + key + "\" is more than 100000 s from the recording's time zero");
   return t;
 }
@@ -140,6 +140,7 @@ nlohmann::json rawLine(const RecordedControl& c) {
     j["mirror"] = m;
   }
   if (c.soi_mm) j["soi_mm"] = toJson(*c.soi_mm);
+  if (c.inputs > 0) j["inputs"] = c.inputs;
   return j;
 }
 
@@ -188,6 +189,7 @@ RecordedControl rawControlLine(const nlohmann::json& j, const std::string& where
     for (const auto& e : j["mirror"]) c.mirror.push_back(rawInputLine(e, where + " mirror"));
   }
   if (j.contains("soi_mm")) c.soi_mm = vector3(j, "soi_mm", where);
+  if (j.contains("inputs")) c.inputs = field<std::size_t>(j, "inputs", where);
   return c;
 }
 

@@ -15,8 +15,8 @@
 //   DIR/angulation-A.jsonl  every C-arm sample: {"t_ns", Angulation's fields}
 //   DIR/inputs.jsonl        every mirror input event (HID, the script): {"t_ns", "action", "a", "b"}
 //   DIR/steps.jsonl         a step run's loop turns {"t_ns"}: the replay steps at the same times
-//   DIR/control.jsonl       the room's requests (HTTP, OpenIGTLink) as the loop applied them,
-//                           each with the frame it was applied before: {"plane", "seq", ...}
+//   DIR/control.jsonl       what the loop applied before a frame: the room's requests (HTTP,
+//                           OpenIGTLink) and how many input events: {"plane", "seq", ...}
 //   DIR/end.json            written last: the counters. Missing: the run did not end
 //                           cleanly, and the recording plays up to its last indexed frame.
 // Plane B's files are plane-B.*, angulation-B.jsonl. This file holds the line formats,
@@ -55,14 +55,19 @@ struct RawFrameLine {
   bool corrupt = false;
 };
 
-// The room's requests applied before one frame (plane, seq), in the loop's order:
-// settings (key, TOML value), mirror commands, the spot of interest (patient LPS mm).
+// What the loop applied before one frame (plane, seq) besides the frame itself, in its
+// order: the room's settings (key, TOML value), mirror commands and spot of interest
+// (patient LPS mm), then `inputs` mirror input events (the next ones of inputs.jsonl:
+// in real time an event can reach the loop a frame after its time, and the replay
+// applies it where the run did).
 struct RecordedControl {
   std::string plane = "A";
   std::uint64_t seq = 0;
   std::vector<std::pair<std::string, std::string>> settings;
   std::vector<MirrorInput> mirror;
   std::optional<Eigen::Vector3d> soi_mm;
+  std::size_t inputs = 0;
+  bool empty() const { return settings.empty() && mirror.empty() && !soi_mm && inputs == 0; }
 };
 
 nlohmann::json rawLine(const RawFrameLine& f);

@@ -68,8 +68,8 @@ std::optional<Timed<Angulation>> RawAngulationSource::next() {
   return s;
 }
 
-RawInputSource::RawInputSource(std::vector<MirrorInput> events, TimeNs recorded_origin, Pacer& pacer)
-    : PacedSource(pacer), events_(std::move(events)), recorded_origin_(recorded_origin) {}
+RawInputSource::RawInputSource(std::vector<MirrorInput> events, TimeNs recorded_origin, Pacer& pacer, bool step)
+    : PacedSource(pacer), events_(std::move(events)), recorded_origin_(recorded_origin), step_(step) {}
 
 std::optional<MirrorInput> RawInputSource::next() {
   if (k_ >= events_.size()) {
@@ -78,7 +78,11 @@ std::optional<MirrorInput> RawInputSource::next() {
   }
   MirrorInput e = events_[k_++];
   e.t_ns = pacer_.origin() + (e.t_ns - recorded_origin_);
-  if (!pacer_.waitUntil(std::max(e.t_ns, pacer_.origin()))) {
+  // The loop applies as many events before a frame as the recorded loop did
+  // (control.jsonl), so in real time an event may come early, never late: published
+  // a little before its time, as angulation is.
+  const TimeNs at = step_ ? e.t_ns : e.t_ns - drivers::kAngulationLeadNs;
+  if (!pacer_.waitUntil(std::max(at, pacer_.origin()))) {
     finish();
     return std::nullopt;
   }

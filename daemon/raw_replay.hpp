@@ -50,7 +50,7 @@ class RawAngulationSource final : public Source<Timed<Angulation>>, private Pace
 
 class RawInputSource final : public Source<MirrorInput>, private PacedSource {
  public:
-  RawInputSource(std::vector<MirrorInput> events, TimeNs recorded_origin, Pacer& pacer);
+  RawInputSource(std::vector<MirrorInput> events, TimeNs recorded_origin, Pacer& pacer, bool step);
   std::string name() const override { return "raw-replay mirror input"; }
   std::optional<MirrorInput> next() override;
   void stop() override { pacer_.stop(); }
@@ -58,6 +58,7 @@ class RawInputSource final : public Source<MirrorInput>, private PacedSource {
  private:
   std::vector<MirrorInput> events_;
   TimeNs recorded_origin_;
+  bool step_;
   std::size_t k_ = 0;
 };
 

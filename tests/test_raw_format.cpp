@@ -39,6 +39,14 @@ TEST(RawFormat, LinesAreTheDocumentedGoldenText) {
   EXPECT_EQ(rawLine(c).dump(),
             R"({"mirror":[{"a":0.0,"action":"snap_align","b":0.0,"t_ns":8}],"plane":"B","seq":9,)"
             R"("settings":[["overlay.encoding","\"GRAY\""]],"soi_mm":[1.0,2.0,3.0]})");
+  RecordedControl events;  // a frame before which only input events were applied
+  events.seq = 10;
+  events.inputs = 3;
+  EXPECT_EQ(rawLine(events).dump(), R"({"inputs":3,"plane":"A","seq":10})");
+  const RecordedControl back = rawControlLine(nlohmann::json::parse(rawLine(events).dump()), "test");
+  EXPECT_EQ(back.inputs, 3u);
+  EXPECT_EQ(back.seq, 10u);
+  EXPECT_TRUE(back.settings.empty() && back.mirror.empty() && !back.soi_mm);
 }
 
 // Doubles go out with all their digits: what is read back is what was recorded.

@@ -105,12 +105,11 @@ TEST(RawReplay, TheRoomsRequestsComeBackAtTheFramesTheyWereAppliedBefore) {
   const fs::path dir = freshDir("raw-control");
   fs::create_directories(dir);
   const fs::path token_file = dir / "token", raw = dir / "raw";
-  // The scripted swing held still: in real time an input event can reach the loop a
-  // frame later than its time says (the thread that delivers it was slow), and the
-  // replay applies it by its time; what is compared here is what the room sent.
+  // The scripted swing moves the mirror by input events meanwhile: in real time an
+  // event can reach the loop a frame after its time (its thread was slow), and the
+  // replay applies each where the run did.
   DaemonProcess daemon({"run", "--sim", "--set", "run.pacing=\"realtime\"", "--set", "http.port=0", "--set",
-                        "http.token_file=\"" + token_file.string() + "\"", "--set", "mirror.azimuth_amplitude_deg=0",
-                        "--set", "mirror.elevation_amplitude_deg=0", "--record", (dir / "rec").string(),
+                        "http.token_file=\"" + token_file.string() + "\"", "--record", (dir / "rec").string(),
                         "--record-raw", raw.string()},
                        dir / "log.txt");
   const auto m = daemon.waitForLog(R"(web page and API on http://127\.0\.0\.1:(\d+)/)");
@@ -146,10 +145,26 @@ TEST(RawReplay, TheRoomsRequestsComeBackAtTheFramesTheyWereAppliedBefore) {
   ASSERT_FALSE(statusWhen([&](const json& s) { return frames_out(s) >= at + 5; }).is_null()) << daemon.log();
   ASSERT_EQ(daemon.terminate(), 0) << daemon.log();
 
+  // One line per frame before which anything was applied: the settings' frame, the
+  // tilt's, and those of the input events, whose count covers inputs.jsonl.
   const auto control = readJsonl(raw / "control.jsonl");
-  ASSERT_EQ(control.size(), 2u) << bytesOf(raw / "control.jsonl");  // the settings' frame, the tilt's
-  EXPECT_EQ(control[0]["settings"].size(), 2u) << control[0];
-  EXPECT_EQ(control[1]["mirror"][0]["action"], "tilt") << control[1];
+  int with_settings = 0, with_tilt = 0;
+  std::size_t events = 0;
+  for (const json& c : control) {
+    if (c.contains("settings")) {
+      EXPECT_EQ(c["settings"].size(), 2u) << c;
+      ++with_settings;
+    }
+    if (c.contains("mirror")) {
+      EXPECT_EQ(c["mirror"][0]["action"], "tilt") << c;
+      ++with_tilt;
+    }
+    events += c.value("inputs", std::size_t{0});
+  }
+  EXPECT_EQ(with_settings, 1) << bytesOf(raw / "control.jsonl");
+  EXPECT_EQ(with_tilt, 1) << bytesOf(raw / "control.jsonl");
+  EXPECT_GT(events, 0u) << bytesOf(raw / "control.jsonl");
+  EXPECT_LE(events, linesOf(raw / "inputs.jsonl"));  // (the last ones may have come after the last frame)
 
   const fs::path replayed = dir / "replayed";
   const auto replay = runCarmd("--log-level warn replay " + raw.string() + " --pacing step --set http.enabled=false "
