@@ -85,7 +85,10 @@ struct Surfaces {
 };
 
 int commandRun(const RunFlags& flags, const std::atomic<bool>& stop) {
-  RunOptions options{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  RunOptions options;
+  options.config = loadConfig(flags.config_path, overridesFrom(flags));
+  options.record_dir = flags.record_dir;
+  options.overwrite = flags.overwrite;
   options.raw_record_dir = flags.raw_record_dir;
   Surfaces surfaces(options.config);
   options.live = &surfaces.live;
@@ -144,8 +147,9 @@ int replayRaw(const RunFlags& flags, const std::string& dir, const std::optional
     spdlog::warn("replay {}: the recording did not end cleanly (no end.json): it plays up to its last whole frame", dir);
   ReplayOptions replay;
   replay.raw = rec;
-  replay.run = RunOptions{replayedConfig(rec->config_path.string(), overridesFrom(flags)), flags.record_dir,
-                          flags.overwrite, {}, {}};
+  replay.run.config = replayedConfig(rec->config_path.string(), overridesFrom(flags));
+  replay.run.record_dir = flags.record_dir;
+  replay.run.overwrite = flags.overwrite;
   if (!flags.frames) replay.run.config.run.frames = 0;  // the whole recording
   replay.run.raw_record_dir = flags.raw_record_dir;
   replay.run.model_path = recordedFile(rec->model, flags.model_path, "model");
@@ -166,7 +170,9 @@ int commandReplay(const RunFlags& flags, const std::vector<std::string>& dicom_p
   ReplayOptions replay;
   if (dicom_paths.size() == 1 && isRawRecording(dicom_paths[0])) return replayRaw(flags, dicom_paths[0], pose_path, stop);
   if (!flags.model_path) throw UsageError("replay: --model is needed (only a raw recording names its own)");
-  replay.run = RunOptions{loadConfig(flags.config_path, overridesFrom(flags)), flags.record_dir, flags.overwrite, {}, {}};
+  replay.run.config = loadConfig(flags.config_path, overridesFrom(flags));
+  replay.run.record_dir = flags.record_dir;
+  replay.run.overwrite = flags.overwrite;
   replay.run.raw_record_dir = flags.raw_record_dir;
   replay.run.model_path = flags.model_path;
   replay.run.volume_path = flags.volume_path;
@@ -448,6 +454,13 @@ int commandSimExport(const ExportFlags& f) {
   json truth = {{"seed", c.sim.phantom.seed}, {"aneurysms", json::array()}};
   for (const auto& a : world.phantom.aneurysms)
     truth["aneurysms"].push_back({{"center_mm", vec(a.center)}, {"radius_mm", a.radius_mm}, {"node", a.node}});
+  // The way the simulated catheter (sim.catheter) goes: entry to the aneurysm's vessel.
+  if (!world.phantom.aneurysms.empty() && world.phantom.aneurysms[0].node >= 0) {
+    json path = json::array();
+    const sim::CatheterPath way = sim::CatheterPath::toNode(world.phantom, world.phantom.aneurysms[0].node);
+    for (const auto& p : way.points()) path.push_back(vec(p));
+    truth["catheter_path_mm"] = path;
+  }
   for (const auto& [name, doc] : {std::pair{"centerlines.json", cl}, std::pair{"truth.json", truth}}) {
     const auto tmp = dir / (std::string(name) + ".tmp");
     {

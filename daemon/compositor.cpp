@@ -128,6 +128,7 @@ OverlayAnnotations Compositor::drawAnnotations(cv::Mat& bgr, const FrameRecord& 
   overlay.soi = record.soi_mm;
   overlay.soi_radius_mm = soi_radius_mm_;
   overlay.mirror = layer.shown_mirror ? &*layer.shown_mirror : nullptr;
+  if (record.instrument && record.instrument->tracked) overlay.instrument_tip = record.instrument->tip_mm;
   overlay.state = record.state;
   overlay.status_text = record.reason.empty() ? std::string(toString(ms.encoding)) : record.reason;
   if (!plane_.empty()) overlay.status_text = "plane " + plane_ + " | " + overlay.status_text;
@@ -236,6 +237,12 @@ OutputFrame Compositor::compose(const Frame& frame, const std::optional<Timed<An
   if (geometry.view) r.mirror = mirror_.frame(*geometry.view, r.soi_mm);
   r.mirror_state = mirror_.state();
   r.settings = drawSettings();
+  // The instrument's tip, placed on the model only under a pose that is shown live.
+  if (config_.instrument.enabled && r.view) {
+    instrument_.setParams(config_.instrument);
+    r.instrument = instrument_.update(frame.image, *r.view, model_, r.registration.shown.pose,
+                                      r.state == OverlayState::Live && !frame.corrupt);
+  }
 
   greyToBgr(frame.image, config_.overlay.window, config_.overlay.level, out.bgr);
   Geometry drawn = geometry;

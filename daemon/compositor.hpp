@@ -110,6 +110,7 @@ class Compositor {
   std::optional<Timed<Angulation>> last_sample_;  // the angulation of the previous frame
   TimeNs lost_t_ns_ = -1;  // since when the geometry is not trusted (-1: it is)
   std::string lost_;       // why: an unannounced angulation jump, the tracker giving its pose up
+  InstrumentTracker instrument_;  // the tip, frame to frame
 };
 
 }  // namespace carmd

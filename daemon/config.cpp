@@ -46,6 +46,8 @@ OptionList describe(Config& c) {
              kDisplayOutputs);
   v.fields(c.display_options);
   v.section("registration").fields(c.registration, c.tracker);
+  v.section("instrument", "the live catheter or guidewire tip, placed on the model and shown in the overlay and "
+                          "the mirror").fields(c.instrument);
   v.section("biplane", "a biplane system's second plane (B)").fields(c.biplane);
   v.section("biplane.carm", "plane B's start angulation in simulation (the table is plane A's)");
   v.field("primary_deg", c.angulation_b.primary_deg, "LAO +, RAO -", Range{-180, 180});

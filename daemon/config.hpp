@@ -24,6 +24,7 @@
 #include "drivers/angulation_link.hpp"
 #include "drivers/v4l2_capture.hpp"
 #include "drivers/v4l2_output.hpp"
+#include "registration/instrument.hpp"
 #include "registration/tracker.hpp"
 #include "render/cpu_overlay.hpp"
 #include "render/display_sink.hpp"
@@ -203,6 +204,7 @@ struct Config {
   DisplayOptions display_options = daemonDefaults<DisplayOptions>([](auto& o) { o.width = o.height = 1024; });
   TrackerParams tracker;
   RegistrationSettings registration;
+  InstrumentParams instrument;
   // Plane B: its start angulation (the simulator's; a suite's comes from its link,
   // the table being plane A's), grabber, C-arm link and output. Its detector is
   // [detector] (a replayed run's is its own).

@@ -70,11 +70,21 @@ json registrationJson(const FrameRecord& r) {
           {"tracking", r.tracking}};
 }
 
+json instrumentJson(const std::optional<InstrumentRecord>& i) {
+  if (!i) return nullptr;
+  return {{"status", i->tracked ? "tracked" : "lost"},
+          {"reason", i->reason},
+          {"tip_px", pixelJson(i->tip_px)},
+          {"tip_mm", i->tip_mm ? toJson(*i->tip_mm) : json(nullptr)}};
+}
+
 json annotationsJson(const OverlayAnnotations& a) {
   json outline = json::array();
   for (const Eigen::Vector2d& p : a.mirror_outline_px) outline.push_back({p.x(), p.y()});
   return {{"soi_px", pixelJson(a.soi_px)},
           {"mirrored_soi_px", pixelJson(a.mirrored_soi_px)},
+          {"instrument_px", pixelJson(a.instrument_px)},
+          {"mirrored_instrument_px", pixelJson(a.mirrored_instrument_px)},
           {"mirror_outline_px", outline}};
 }
 
@@ -118,6 +128,7 @@ json toJson(const FrameRecord& r) {
       {"overlay_reason", r.reason},
       {"registration", registrationJson(r)},
       {"inputs_applied", r.inputs_applied},
+      {"instrument", instrumentJson(r.instrument)},
       {"annotations", annotationsJson(r.annotations)},
   };
   if (!r.png.empty()) j["png"] = r.png;

@@ -13,6 +13,7 @@
 #include "core/geometry.hpp"
 #include "core/mailbox.hpp"
 #include "core/mirror_controller.hpp"
+#include "registration/instrument.hpp"
 #include "registration/tracker.hpp"
 #include "render/cpu_overlay.hpp"
 
@@ -64,6 +65,9 @@ struct FrameRecord {
   TrackedRegistration registration;  // the pose drawn and the newest attempt
   bool tracking = false;
   std::size_t inputs_applied = 0;
+  // The live instrument's tip ([instrument] enabled): where it was found, where it lies
+  // on the model (tracked), or why it is lost.
+  std::optional<InstrumentRecord> instrument;
   OverlayAnnotations annotations;  // where the pointers and the mirror outline were drawn
   std::string png;                 // the recording's file, relative to its directory
 };

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "bench/bench_frame_path.hpp"
+#include "bench/bench_instrument.hpp"
 #include "bench/bench_register.hpp"
 #include "bench/bench_render.hpp"
 #include "soak/soak.hpp"
@@ -128,6 +129,15 @@ int main(int argc, char** argv) {
                             "Shared real data (xa-phantom/); default $CARMD_SHARED_DATA or ../shared/data");
   bench_reg_cmd->add_option("--cases-out", bench_reg.cases_out,
                             "Write every simulated case (start, result, status, reason, fit figures) as JSON lines");
+
+  // carmd bench instrument
+  BenchInstrumentOptions bench_instr;
+  auto* bench_instr_cmd = bench_cmd->add_subcommand(
+      "instrument", "The live instrument's tip against the simulator's truth: within 1 mm, lost outside the vessels (JSON)");
+  bench_instr_cmd->add_flag("--quick", bench_instr.quick, "Two views, a coarser advance");
+  bench_instr_cmd->add_option("--seed", bench_instr.seed, "Phantom, noise and the registration error");
+  bench_instr_cmd->add_option("--step-mm", bench_instr.step_mm, "How far the tip advances between frames")
+      ->check(CLI::Range(0.05, 10.0));
 
   // carmd soak
   soak::SoakOptions soak_options;
@@ -307,6 +317,10 @@ int main(int argc, char** argv) {
       const nlohmann::json report = benchRegister(bench_reg);
       if (!bench_reg_json) std::cout << benchRegisterTable(report) << "\n";
       std::cout << report.dump(2) << "\n";
+      return 0;
+    }
+    if (*bench_instr_cmd) {
+      std::cout << benchInstrument(bench_instr).dump(2) << "\n";
       return 0;
     }
     if (*soak_cmd) {

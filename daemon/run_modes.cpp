@@ -130,6 +130,7 @@ int runSimulated(const RunOptions& options, const std::atomic<bool>& stop) {
   const std::string grabber = fmt::format("simulated fluoroscopy {} fps", config.sim.fps);
   auto fluoro_frames = std::make_unique<sim::SimFrameSource>(*scenario->fluoro, trajectory, config.detector,
                                                              config.sim.fps, build.pacer());
+  if (scenario->catheter) fluoro_frames->withCatheter(*scenario->catheter, config.sim.catheter_speed_mm_s);
   std::unique_ptr<Source<Frame>> frames;
   if (faults) {
     // A grabber with faults reports its states as the V4L2 driver does (its watchdog too).
@@ -359,7 +360,7 @@ int runRawReplay(const ReplayOptions& replay, const std::atomic<bool>& stop) {
                      "angulation_b", "replay of " + about_dir + " plane B", "samples",
                      std::make_unique<RawAngulationSource>(rec.planes[1].angulation, rec.origin_ns, build.pacer(), step)));
   build.inputs(build.reported<MirrorInput>("mirror", "replay of " + about_dir + " mirror input", "events",
-                                           std::make_unique<RawInputSource>(rec.inputs, rec.origin_ns, build.pacer())));
+                                           std::make_unique<RawInputSource>(rec.inputs, rec.origin_ns, build.pacer(), step)));
   options.control_script = std::make_shared<const std::vector<RecordedControl>>(rec.control);
   nlohmann::json frames = nlohmann::json::object();
   for (const RawRecordingPlane& p : rec.planes) frames[p.name] = p.frames.size();

@@ -98,6 +98,7 @@ json statusJson(const StatusInputs& in) {
     j["roi_enabled"] = frame["roi_enabled"];
     j["roi_radius_mm"] = frame["roi_radius_mm"];
     j["angulation"] = frame["angulation"];
+    j["instrument"] = frame["instrument"];
   }
   if (s.progress) {
     const ProgressUpdate& p = *s.progress;

@@ -8,6 +8,7 @@ add_library(carmd_registration
   refine.cpp
   global_search.cpp
   tracker.cpp
+  instrument.cpp
 )
 target_link_libraries(carmd_registration PUBLIC carmd_core PRIVATE Ceres::ceres nlohmann_json::nlohmann_json ${OpenCV_LIBS}
                                          ZLIB::ZLIB EXPAT::EXPAT)

@@ -90,6 +90,19 @@ void drawPointer(cv::Mat& img, const Eigen::Vector2d& target, const cv::Scalar& 
   cv::arrowedLine(img, pixel(from), pixel(target + Eigen::Vector2d(-5, -5)), colour, 2, cv::LINE_AA, 0, 0.3);
 }
 
+// The instrument's tip: a disc in its depth colour (Eq 8-11, like the vessel it is in)
+// ringed in white so it reads over the vessels.
+void drawTip(cv::Mat& img, const Eigen::Vector2d& at, const CarmView& view, const Eigen::Vector3d& tip,
+             const std::vector<Eigen::Vector3d>& pts, const Eigen::Vector3d& soi, const OverlayStyle& style) {
+  const double g = [&] {
+    const auto range = depthRange(view, pts, soi, style);
+    return depthRatio(view.depth(tip), range.first, range.second);
+  }();
+  cv::circle(img, subpixel(at), static_cast<int>(6 * kSubpixel), cv::Scalar(255, 255, 255), 2, cv::LINE_AA, kShift);
+  cv::circle(img, subpixel(at), static_cast<int>(4 * kSubpixel), toBgr(encodeDepth(style.encoding, g)), cv::FILLED,
+             cv::LINE_AA, kShift);
+}
+
 void drawMirror(cv::Mat& img, const OverlayInput& in, const std::vector<Eigen::Vector3d>& pts,
                 const OverlayStyle& style, OverlayAnnotations& drawn) {
   const CarmView& view = *in.view;
@@ -148,6 +161,14 @@ void drawMirror(cv::Mat& img, const OverlayInput& in, const std::vector<Eigen::V
   if (live && mirror.aligned) {
     drawn.mirrored_soi_px = view.project(transformPoint(mirror.M(), in.soi));
     drawPointer(img, *drawn.mirrored_soi_px, {40, 40, 255});
+  }
+  // The tip seen from the side: its reflection, where it lies in front of the mirror.
+  if (live && mirror.valid && in.instrument_tip && pose.normal().dot(*in.instrument_tip - pose.center) > 0) {
+    const Eigen::Vector3d reflected = transformPoint(mirror.M(), *in.instrument_tip);
+    if (view.depth(reflected) > 0) {
+      drawn.mirrored_instrument_px = view.project(reflected);
+      drawTip(img, *drawn.mirrored_instrument_px, view, *in.instrument_tip, pts, in.soi, style);
+    }
   }
 }
 
@@ -218,6 +239,10 @@ OverlayAnnotations drawOverlay(cv::Mat& bgr, const OverlayInput& in, const Overl
     if (in.state == OverlayState::Live && view.depth(in.soi) > 0) {
       drawn.soi_px = view.project(in.soi);
       drawPointer(bgr, *drawn.soi_px, {40, 40, 255});
+    }
+    if (in.state == OverlayState::Live && in.instrument_tip && view.depth(*in.instrument_tip) > 0) {
+      drawn.instrument_px = view.project(*in.instrument_tip);
+      drawTip(bgr, *drawn.instrument_px, view, *in.instrument_tip, pts, in.soi, style);
     }
     if (style.mirror_enabled && in.mirror) drawMirror(bgr, in, pts, style, drawn);
   }

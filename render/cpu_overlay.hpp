@@ -54,6 +54,9 @@ struct OverlayInput {
   Eigen::Vector3d soi = Eigen::Vector3d::Zero();
   double soi_radius_mm = 0.0;  // > 0: the spot is drawn as a sphere outline (e.g. the aneurysm)
   const MirrorFrame* mirror = nullptr;
+  // The live instrument's tip on the model (patient LPS mm): a ring in its depth
+  // colour, and its reflection in the mirror.
+  std::optional<Eigen::Vector3d> instrument_tip;
   OverlayState state = OverlayState::Hidden;
   std::string status_text;  // shown in the banner
 };
@@ -66,6 +69,8 @@ void greyToBgr(const GreyImage& grey, double window, double level, cv::Mat& bgr)
 struct OverlayAnnotations {
   std::optional<Eigen::Vector2d> soi_px;           // the red pointer's target: P·soi
   std::optional<Eigen::Vector2d> mirrored_soi_px;  // the pointer in the mirror: P·M·soi
+  std::optional<Eigen::Vector2d> instrument_px;           // the tip's ring: P·tip
+  std::optional<Eigen::Vector2d> mirrored_instrument_px;  // its reflection: P·M·tip
   std::vector<Eigen::Vector2d> mirror_outline_px;  // the mirror's drawn outline (empty: not drawn)
 };
 

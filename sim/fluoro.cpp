@@ -291,15 +291,63 @@ void FluoroSimulator::computeExpectedCounts(const CarmView& view) {
 }
 
 GreyImage FluoroSimulator::expose(const CarmView& view, std::uint64_t frame_index) {
-  return render(view, &frame_index);
+  return render(view, &frame_index, nullptr);
 }
 
-GreyImage FluoroSimulator::exposeNoiseFree(const CarmView& view) { return render(view, nullptr); }
+GreyImage FluoroSimulator::expose(const CarmView& view, std::uint64_t frame_index, const InstrumentShape& instrument) {
+  return render(view, &frame_index, &instrument);
+}
+
+GreyImage FluoroSimulator::exposeNoiseFree(const CarmView& view) { return render(view, nullptr, nullptr); }
+
+std::vector<float> instrumentPathLengths(const CarmView& view, const InstrumentShape& instrument) {
+  const int width = view.detector.width, height = view.detector.height;
+  std::vector<float> length(static_cast<size_t>(width) * height, 0.0f);
+  const double r = instrument.radius_mm;
+  // Pixels per mm at a point's depth (the detector's coarser pitch, so the band is wide enough).
+  const double px_per_mm_at_detector = 1.0 / std::min(view.detector.spacing_col_mm, view.detector.spacing_row_mm);
+  for (size_t k = 0; k + 1 < instrument.shaft.size(); ++k) {
+    const Eigen::Vector3d a = instrument.shaft[k], b = instrument.shaft[k + 1];
+    const Eigen::Vector3d ab = b - a;
+    const double len = ab.norm();
+    if (len <= 0) continue;
+    const Eigen::Vector3d axis = ab / len;
+    const Eigen::Vector2d pa = view.project(a), pb = view.project(b);
+    const double scale = view.angulation.sid_mm / std::min(view.depth(a), view.depth(b));
+    const double band = r * scale * px_per_mm_at_detector + 2.0;
+    const int c0 = std::max(0, static_cast<int>(std::floor(std::min(pa.x(), pb.x()) - band)));
+    const int c1 = std::min(width - 1, static_cast<int>(std::ceil(std::max(pa.x(), pb.x()) + band)));
+    const int r0 = std::max(0, static_cast<int>(std::floor(std::min(pa.y(), pb.y()) - band)));
+    const int r1 = std::min(height - 1, static_cast<int>(std::ceil(std::max(pa.y(), pb.y()) + band)));
+    for (int row = r0; row <= r1; ++row)
+      for (int col = c0; col <= c1; ++col) {
+        // The pixel's ray against the segment's axis: the closest approach, then the
+        // chord of a cylinder of radius r cut at the ray's angle to the axis.
+        const Eigen::Vector3d dir = (view.detectorPoint(col, row) - view.source).normalized();
+        const Eigen::Vector3d w0 = view.source - a;
+        const double bd = dir.dot(axis), d = dir.dot(w0), e = axis.dot(w0);
+        const double denom = 1.0 - bd * bd;
+        double s = denom > 1e-12 ? (e - bd * d) / denom : e;  // along the axis from a
+        s = std::clamp(s, 0.0, len);
+        const Eigen::Vector3d q = a + s * axis;
+        const double t = (q - view.source).dot(dir);
+        const double dist = (view.source + t * dir - q).norm();
+        if (dist >= r) continue;
+        const double sin_angle = std::max(std::sqrt(std::max(denom, 0.0)), 0.2);
+        const double chord = std::min(2.0 * std::sqrt(r * r - dist * dist) / sin_angle, len + 2.0 * r);
+        float& out = length[static_cast<size_t>(row) * width + col];
+        out = std::max(out, static_cast<float>(chord));  // joints overlap: the longer, not the sum
+      }
+  }
+  return length;
+}
 
 // frame_index == nullptr: the expected image.
-GreyImage FluoroSimulator::render(const CarmView& view, const std::uint64_t* frame_index) {
+GreyImage FluoroSimulator::render(const CarmView& view, const std::uint64_t* frame_index,
+                                  const InstrumentShape* instrument) {
   lineIntegrals(view);
   if (!expected_counts_valid_) computeExpectedCounts(view);
+  const std::vector<float> wire = instrument ? instrumentPathLengths(view, *instrument) : std::vector<float>();
 
   const int width = view.detector.width;
   const int height = view.detector.height;
@@ -325,6 +373,7 @@ GreyImage FluoroSimulator::render(const CarmView& view, const std::uint64_t* fra
       if (shutter && dx * dx + dy * dy > shutter_radius * shutter_radius) continue;  // stays 0
       const size_t i = static_cast<size_t>(row) * width + col;
       double quanta = expected_counts_[i];
+      if (instrument && wire[i] > 0) quanta *= std::exp(-instrument->mu_per_mm * wire[i]);
       if (frame_index) quanta = noisyCount(rng, quanta, params_.electronic_noise);
       const double grey = (std::log(std::max(quanta, 1.0)) - log_black) * grey_per_log;
       image.pixels[i] = static_cast<std::uint16_t>(std::lround(std::clamp(grey, 0.0, max_value)));

@@ -26,6 +26,19 @@ struct FluoroParams {
   std::uint64_t seed = 11;  // noise and background shape
 };
 
+// An instrument in the beam (a catheter, a guidewire): a tube of the given radius
+// along the shaft polyline (LPS mm, entry first, tip last), far more opaque than
+// iodine. Drawn over the cached contrast image, so a moving one costs little.
+struct InstrumentShape {
+  std::vector<Eigen::Vector3d> shaft;
+  double radius_mm = 0.4;  // a microcatheter's (0.8 mm, 2.4 F)
+  double mu_per_mm = 3.0;  // radio-opaque: ten times fully opacified contrast
+};
+
+// Per pixel (row-major): the path length in mm of the pixel's ray through the
+// instrument's tube (zero almost everywhere).
+std::vector<float> instrumentPathLengths(const carmd::CarmView& view, const InstrumentShape& instrument);
+
 // Not thread-safe: it caches per-view results. One instance per rendering thread.
 class FluoroSimulator {
  public:
@@ -47,6 +60,8 @@ class FluoroSimulator {
   // Frame `frame_index`: the same index always gives the same image, another index
   // gives independent noise.
   carmd::GreyImage expose(const carmd::CarmView& view, std::uint64_t frame_index);
+  // The same with an instrument in the beam.
+  carmd::GreyImage expose(const carmd::CarmView& view, std::uint64_t frame_index, const InstrumentShape& instrument);
   // The expected image: no quantum or electronic noise.
   carmd::GreyImage exposeNoiseFree(const carmd::CarmView& view);
 
@@ -69,7 +84,8 @@ class FluoroSimulator {
                     double dt) const;
   float sample(const Eigen::Vector3d& p) const;
   bool brickOccupied(int bi, int bj, int bk) const;
-  carmd::GreyImage render(const carmd::CarmView& view, const std::uint64_t* frame_index);
+  carmd::GreyImage render(const carmd::CarmView& view, const std::uint64_t* frame_index,
+                          const InstrumentShape* instrument);
 
   carmd::Volume volume_;
   FluoroParams params_;

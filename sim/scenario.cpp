@@ -24,6 +24,8 @@ Scenario buildScenario(const ScenarioParams& params, const Eigen::Vector3d& cent
   s.volume = voxelize(s.phantom, params.voxel_mm, center_lps, params.volume_dim);
   s.model = toVesselModel(s.phantom);
   s.fluoro = std::make_unique<FluoroSimulator>(s.volume, params.fluoro);
+  if (params.catheter && !s.phantom.aneurysms.empty() && s.phantom.aneurysms[0].node >= 0)
+    s.catheter = CatheterPath::toNode(s.phantom, s.phantom.aneurysms[0].node);
   return s;
 }
 

@@ -4,10 +4,12 @@
 // fluoroscopy simulator that images it. The aneurysm centres are ground truth.
 #include <cstdint>
 #include <memory>
+#include <optional>
 
 #include "core/vessel_model.hpp"
 #include "core/options.hpp"
 #include "core/volume.hpp"
+#include "sim/catheter.hpp"
 #include "sim/fluoro.hpp"
 #include "sim/phantom.hpp"
 
@@ -19,6 +21,9 @@ struct ScenarioParams {
   double voxel_mm = 0.5;
   FluoroParams fluoro;
   double fps = 15.0;  // frame rate of the simulated fluoroscopy (the frame source's)
+  // A catheter advancing to the aneurysm and back (sim/catheter.hpp), in plane A's frames.
+  bool catheter = false;
+  double catheter_speed_mm_s = 4.0;
 
   // The configured world ([sim]); fluoro.bits is the detector's, the noise seed follows the seed.
   template <class V>
@@ -34,6 +39,11 @@ struct ScenarioParams {
             Range{1, 1e7});
     v.field("electronic_noise", fluoro.electronic_noise, "detector read noise, quanta (standard deviation)",
             Range{0, 1e4});
+    v.field("contrast_mu_per_mm", fluoro.mu_contrast_per_mm,
+            "attenuation of the contrast-filled vessels; lower: diluted contrast, as while a catheter is steered",
+            Range{0, 10});
+    v.field("catheter", catheter, "a catheter advancing through the tree to the aneurysm and back (the live instrument)");
+    v.field("catheter_speed_mm_s", catheter_speed_mm_s, "how fast the simulated catheter's tip moves", Range{0.1, 100});
     v.field("shutter_radius", fluoro.shutter_radius_frac,
             "circular shutter radius as a fraction of half the smaller side; 0: none", Range{0, 2});
   }
@@ -46,6 +56,7 @@ struct Scenario {
   Volume volume;
   VesselModel model;
   std::unique_ptr<FluoroSimulator> fluoro;
+  std::optional<CatheterPath> catheter;  // with ScenarioParams::catheter: its path (entry to the aneurysm)
 };
 
 // The phantom is centred on `center_lps` (the isocentre, so every view sees it).

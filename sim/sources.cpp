@@ -53,7 +53,9 @@ std::optional<Frame> SimFrameSource::next() {
   frame.t_capture_ns = tickTime(sequence_, period_ns_) + offset_ns_;
   frame.sequence = sequence_;
   const double t_s = static_cast<double>(frame.t_capture_ns - pacer_.origin()) * 1e-9;
-  frame.image = fluoro_.expose(makeCarmView(trajectory_.at(t_s), detector_), sequence_);
+  const CarmView view = makeCarmView(trajectory_.at(t_s), detector_);
+  frame.image = catheter_ ? fluoro_.expose(view, sequence_, catheter_->shape(catheter_->tipAt(t_s, catheter_speed_mm_s_)))
+                          : fluoro_.expose(view, sequence_);
   ++sequence_;
   return frame;
 }

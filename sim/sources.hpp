@@ -11,6 +11,7 @@
 #include "core/options.hpp"
 #include "core/pacer.hpp"
 #include "core/source.hpp"
+#include "sim/catheter.hpp"
 #include "sim/fluoro.hpp"
 
 namespace carmd::sim {
@@ -64,9 +65,16 @@ class SimFrameSource final : public Source<Frame>, private PacedSource {
   std::string name() const override { return "sim-fluoro"; }
   std::optional<Frame> next() override;
   void stop() override { pacer_.stop(); }
+  // A catheter in the beam, its tip at path.tipAt(t, speed) (the path outlives the source).
+  void withCatheter(const CatheterPath& path, double speed_mm_s) {
+    catheter_ = &path;
+    catheter_speed_mm_s_ = speed_mm_s;
+  }
 
  private:
   FluoroSimulator& fluoro_;
+  const CatheterPath* catheter_ = nullptr;
+  double catheter_speed_mm_s_ = 0.0;
   AngulationTrajectory trajectory_;
   Detector detector_;
   TimeNs period_ns_;

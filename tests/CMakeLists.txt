@@ -15,6 +15,7 @@ add_executable(carmd_unit_tests
   test_video.cpp
   test_vtk_centerlines.cpp
   test_refine.cpp
+  test_instrument.cpp
   test_worker.cpp
   test_device_status.cpp
   test_progress.cpp

@@ -398,3 +398,53 @@ TEST(SimulatedRuns, AStaleFrameAnnotatesNoPointers) {
   EXPECT_GT(stale, 0);
   fs::remove_all(dir);
 }
+
+// The live instrument: a simulated catheter steered under diluted contrast to the
+// aneurysm. Every tip shown lies on the catheter's true way within 1 mm, is drawn
+// where it projects, in the mirror too, and a frame not shown live shows no tip.
+TEST(SimulatedRuns, TheCathetersTipIsShownOnItsTrueWayInTheOverlayAndTheMirror) {
+  const fs::path dir = freshDir("instrument");
+  const std::string world = " --set sim.catheter=true --set sim.catheter_speed_mm_s=15 --set sim.contrast_mu_per_mm=0.09";
+  const auto run = runCarmd("--log-level warn run --sim --pacing step --frames 90" + world + " --record " + dir.string());
+  ASSERT_EQ(run.exit_code, 0) << run.output;
+  ASSERT_EQ(runCarmd("sim export --dir " + (dir / "truth").string()).exit_code, 0);
+  std::vector<Eigen::Vector3d> way;
+  const json truth = readJson(dir / "truth" / "truth.json");
+  for (const json& p : truth["catheter_path_mm"]) way.push_back(vec3(p));
+  ASSERT_GE(way.size(), 3u);
+  const auto distanceToWay = [&](const Eigen::Vector3d& x) {
+    double best = 1e9;
+    for (size_t i = 0; i + 1 < way.size(); ++i) {
+      const Eigen::Vector3d ab = way[i + 1] - way[i];
+      const double w = std::clamp((x - way[i]).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
+      best = std::min(best, (way[i] + w * ab - x).norm());
+    }
+    return best;
+  };
+  int tracked = 0, live = 0, mirrored = 0;
+  for (const json& rec : readJsonl(dir / "frames.jsonl")) {
+    const json& in = rec["instrument"];
+    ASSERT_TRUE(in.is_object()) << rec;
+    live += rec["overlay_state"] == "live";
+    if (in["status"] != "tracked") {
+      EXPECT_FALSE(in["reason"].get<std::string>().empty()) << in;
+      EXPECT_TRUE(rec["annotations"]["instrument_px"].is_null()) << rec["annotations"];
+      continue;
+    }
+    ++tracked;
+    ASSERT_EQ(rec["overlay_state"], "live") << "a tip placed on a frame not shown live: " << rec;
+    const Eigen::Vector3d tip = vec3(in["tip_mm"]);
+    EXPECT_LT(distanceToWay(tip), 1.0) << "frame " << rec["seq"] << " tip " << tip.transpose();
+    // Drawn where the tip on the model projects, near where it was found.
+    const Matrix34d P = matrix<3, 4>(rec["P"]);
+    const Eigen::Vector2d projected = (P * tip.homogeneous()).hnormalized();
+    const Eigen::Vector2d drawn(rec["annotations"]["instrument_px"][0], rec["annotations"]["instrument_px"][1]);
+    const Eigen::Vector2d found(in["tip_px"][0], in["tip_px"][1]);
+    EXPECT_LT((drawn - projected).norm(), 1e-6);
+    EXPECT_LT((found - projected).norm(), 4.0) << "frame " << rec["seq"];
+    mirrored += rec["annotations"]["mirrored_instrument_px"].is_array();
+  }
+  EXPECT_GE(tracked, 30) << "of " << live << " live frames";
+  EXPECT_GT(mirrored, 0);
+  fs::remove_all(dir);
+}

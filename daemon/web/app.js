@@ -177,9 +177,14 @@ async function poll() {
     if (silent) {
       badge($('overlay-state'), 'no frames for ' + fmt(s.frame_age_ms / 1000, 0) + ' s', 'lost');
       badge($('registration-state'), 'registration: no current frame', 'stale');
+      $('instrument-state').hidden = true;
     } else {
       if (s.overlay) badge($('overlay-state'), 'overlay ' + s.overlay.state + (s.overlay.reason ? ': ' + s.overlay.reason : ''), s.overlay.state);
       if (s.registration) badge($('registration-state'), 'registration ' + s.registration.status, s.registration.status);
+      const tip = s.instrument;
+      $('instrument-state').hidden = !tip;
+      if (tip) badge($('instrument-state'), tip.status === 'tracked' ? 'tip tracked' : 'tip lost: ' + tip.reason,
+                     tip.status === 'tracked' ? 'live' : 'stale');
     }
     const a = s.angulation;
     if (a) kv($('angulation'), [['primary', fmt(a.primary_deg) + '°'], ['secondary', fmt(a.secondary_deg) + '°'],
