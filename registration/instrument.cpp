@@ -48,10 +48,16 @@ Sweep sweep(const cv::Mat& labels, int label, cv::Point start) {
 Eigen::Vector2d toEigen(cv::Point p) { return {p.x, p.y}; }
 
 constexpr int kMinPiecePx = 6;  // smaller dark specks are noise, not a piece of wire
+// Wire within twice the closing's width of its end, over what a straight end of the
+// wire's width leaves there: more is a wire folded over itself.
+constexpr double kFoldedEnd = 1.0;  // (straight ends seen: 0.75-0.85; a curled end: 1.2)
 // Several vessels along the tip's ray: the one the ray meets within this fraction of
 // its radius from the centreline is taken when every other is met no closer than
 // kGrazingScore of its radius (near or beyond its wall).
 constexpr double kCentralScore = 0.5;
+// The vessel holding the tip must cross the ray at 20 degrees or more: a detection
+// 0.3 mm off across the ray is then at most 0.8 mm off along the vessel.
+constexpr double kMinSinToRay = 0.342;
 constexpr double kGrazingScore = 1.0;
 
 // Closest approach of the line source + t dir (t > 0) to the segment a-b: the point on
@@ -132,6 +138,7 @@ TipDetection detectTip(const GreyImage& frame, const InstrumentParams& params,
   cv::Mat labels, stats, centroids;
   const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids, 8, CV_32S);
   std::vector<std::vector<Eigen::Vector2d>> pieces;
+  std::vector<int> piece_area;
   for (int l = 1; l < n; ++l) {
     if (stats.at<int>(l, cv::CC_STAT_AREA) < kMinPiecePx) continue;
     const cv::Rect box(stats.at<int>(l, cv::CC_STAT_LEFT), stats.at<int>(l, cv::CC_STAT_TOP),
@@ -154,6 +161,7 @@ TipDetection detectTip(const GreyImage& frame, const InstrumentParams& params,
       p = cv::Point(f % local.cols, f / local.cols);
     }
     pieces.push_back(std::move(piece));
+    piece_area.push_back(stats.at<int>(l, cv::CC_STAT_AREA));
   }
   // The wire starts where it enters the field (the longest piece that does), else
   // (its entry in view) at the end away from the last tip.
@@ -233,6 +241,26 @@ TipDetection detectTip(const GreyImage& frame, const InstrumentParams& params,
       out.reason = "the wire runs into a region too dark to show it (contrast): its tip may lie beyond";
       return out;
     }
+  // A wire that curls back over itself near its end (its vessel turning towards the
+  // beam) hides where it ends: far more wire lies around the end than a straight end
+  // of its width leaves.
+  {
+    const double width = static_cast<double>(piece_area[static_cast<size_t>(start)]) /
+                         static_cast<double>(pieces[static_cast<size_t>(start)].size());
+    const int r = 2 * k;
+    int around = 0;
+    for (int dy = -r; dy <= r; ++dy)
+      for (int dx = -r; dx <= r; ++dx) {
+        const int x = static_cast<int>(end.x()) + dx, y = static_cast<int>(end.y()) + dy;
+        if (dx * dx + dy * dy <= r * r && x >= 0 && y >= 0 && x < frame.width && y < frame.height &&
+            mask.at<std::uint8_t>(y, x))
+          ++around;
+      }
+    if (around > kFoldedEnd * width * r) {
+      out.reason = "the wire curls over itself near its end: where it ends cannot be seen";
+      return out;
+    }
+  }
   if (at_border(end)) {
     out.reason = "the tip is outside the field";
     return out;
@@ -266,6 +294,7 @@ InstrumentRecord backProjectTip(const TipDetection& tip, const CarmView& view, c
     double score;           // distance / radius: smaller holds the tip better
     size_t segment;
     double w;               // where on it (0: its first point)
+    double sin_to_ray;      // of the angle between the vessel and the ray
   };
   std::vector<Candidate> candidates;
   for (size_t s = 0; s < model.segments.size(); ++s) {
@@ -275,7 +304,8 @@ InstrumentRecord backProjectTip(const TipDetection& tip, const CarmView& view, c
     const Approach ap = approach(mv.source, dir, a, b);
     const double radius = (1 - ap.w) * model.radii_mm[static_cast<size_t>(i)] + ap.w * model.radii_mm[static_cast<size_t>(j)];
     if (ap.distance <= radius + params.radius_tolerance_mm)
-      candidates.push_back({ap.on_segment, ap.distance / std::max(radius, 0.1), s, ap.w});
+      candidates.push_back({ap.on_segment, ap.distance / std::max(radius, 0.1), s, ap.w,
+                            (b - a).normalized().cross(dir).norm()});
   }
   if (candidates.empty()) {
     rec.reason = "no vessel of the model along the tip's ray";
@@ -427,6 +457,12 @@ InstrumentRecord backProjectTip(const TipDetection& tip, const CarmView& view, c
   }
   if (reachable[0].score > kGrazingScore) {
     rec.reason = "the tip's ray only grazes a vessel's wall";
+    return rec;
+  }
+  // A vessel running along the ray: where along it the tip is, one view cannot say (a
+  // pixel off across the ray is 1/tan of that along the vessel).
+  if (reachable[0].sin_to_ray < kMinSinToRay) {
+    rec.reason = "the vessel runs along the tip's ray: where along it the tip is cannot be seen";
     return rec;
   }
   const Candidate* chosen = &reachable[0];
