@@ -18,7 +18,7 @@
 namespace carmd {
 
 struct InstrumentParams {
-  bool enabled = true;
+  bool enabled = false;  // ~12 ms per 512^2 frame in the frame loop: on where an instrument is steered
   // The wire: dark structures narrower than max_width_px (a grey closing removes
   // them, vessels stay), darker than min_darkening of the grey range. The simulator's
   // 0.8 mm catheter is 3.5 px wide at 0.3 mm pitch, its thinnest vessels 8 px.

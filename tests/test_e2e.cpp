@@ -404,7 +404,8 @@ TEST(SimulatedRuns, AStaleFrameAnnotatesNoPointers) {
 // where it projects, in the mirror too, and a frame not shown live shows no tip.
 TEST(SimulatedRuns, TheCathetersTipIsShownOnItsTrueWayInTheOverlayAndTheMirror) {
   const fs::path dir = freshDir("instrument");
-  const std::string world = " --set sim.catheter=true --set sim.catheter_speed_mm_s=15 --set sim.contrast_mu_per_mm=0.09";
+  const std::string world = " --set instrument.enabled=true --set sim.catheter=true --set sim.catheter_speed_mm_s=15"
+                            " --set sim.contrast_mu_per_mm=0.09";
   const auto run = runCarmd("--log-level warn run --sim --pacing step --frames 90" + world + " --record " + dir.string());
   ASSERT_EQ(run.exit_code, 0) << run.output;
   ASSERT_EQ(runCarmd("sim export --dir " + (dir / "truth").string()).exit_code, 0);
