@@ -103,8 +103,8 @@ TipDetection detectTip(const GreyImage& frame, const InstrumentParams& params,
   cv::Mat grey(frame.height, frame.width, CV_16U, const_cast<std::uint16_t*>(frame.pixels.data()));
   cv::Mat image;
   grey.convertTo(image, CV_32F, 1.0 / frame.maxValue());
-  // The exposed field: lit pixels, away from the shutter's edge; the wire itself may
-  // be black (an opaque wire in a filled vessel), so gaps narrower than it are closed.
+  // The exposed field: where most of the neighbourhood is lit, away from the shutter's
+  // edge (the wire itself may be black: an opaque wire in a filled vessel).
   const int k = params.max_width_px | 1;
   cv::Mat lit = grey > 0, lit_fraction, field;
   cv::boxFilter(lit, lit_fraction, CV_32F, cv::Size(4 * k + 1, 4 * k + 1), cv::Point(-1, -1), true,
