@@ -6,6 +6,25 @@
 #include "drivers/video_file.hpp"
 
 namespace carmd {
+namespace {
+
+// The next recorded sample or event, moved to the replay's time zero and published
+// at its time. Step mode: at its time, as it arrived. Real time: a little before, so
+// that a frame of that very time finds it however the threads are scheduled (input
+// events may come early, never late: the loop applies as many before a frame as the
+// recorded loop did, control.jsonl). None once they are all out or the pacer stops.
+template <class T>
+std::optional<T> nextRecorded(const std::vector<T>& items, std::size_t& k, TimeNs recorded_origin, bool step,
+                              Pacer& pacer) {
+  if (k >= items.size()) return std::nullopt;
+  T item = items[k++];
+  item.t_ns = pacer.origin() + (item.t_ns - recorded_origin);
+  const TimeNs at = step ? item.t_ns : item.t_ns - drivers::kAngulationLeadNs;
+  if (!pacer.waitUntil(std::max(at, pacer.origin()))) return std::nullopt;
+  return item;
+}
+
+}  // namespace
 
 RawFrameSource::RawFrameSource(const RawRecording& recording, std::size_t plane, Pacer& pacer)
     : PacedSource(pacer),
@@ -52,19 +71,8 @@ RawAngulationSource::RawAngulationSource(std::vector<Timed<Angulation>> samples,
     : PacedSource(pacer), samples_(std::move(samples)), recorded_origin_(recorded_origin), step_(step) {}
 
 std::optional<Timed<Angulation>> RawAngulationSource::next() {
-  if (k_ >= samples_.size()) {
-    finish();
-    return std::nullopt;
-  }
-  Timed<Angulation> s = samples_[k_++];
-  s.t_ns = pacer_.origin() + (s.t_ns - recorded_origin_);
-  // Step mode: published at its time, as it arrived; real time a little before, so
-  // that a frame of that very time finds it however the threads are scheduled.
-  const TimeNs at = step_ ? s.t_ns : s.t_ns - drivers::kAngulationLeadNs;
-  if (!pacer_.waitUntil(std::max(at, pacer_.origin()))) {
-    finish();
-    return std::nullopt;
-  }
+  auto s = nextRecorded(samples_, k_, recorded_origin_, step_, pacer_);
+  if (!s) finish();
   return s;
 }
 
@@ -72,20 +80,8 @@ RawInputSource::RawInputSource(std::vector<MirrorInput> events, TimeNs recorded_
     : PacedSource(pacer), events_(std::move(events)), recorded_origin_(recorded_origin), step_(step) {}
 
 std::optional<MirrorInput> RawInputSource::next() {
-  if (k_ >= events_.size()) {
-    finish();
-    return std::nullopt;
-  }
-  MirrorInput e = events_[k_++];
-  e.t_ns = pacer_.origin() + (e.t_ns - recorded_origin_);
-  // The loop applies as many events before a frame as the recorded loop did
-  // (control.jsonl), so in real time an event may come early, never late: published
-  // a little before its time, as angulation is.
-  const TimeNs at = step_ ? e.t_ns : e.t_ns - drivers::kAngulationLeadNs;
-  if (!pacer_.waitUntil(std::max(at, pacer_.origin()))) {
-    finish();
-    return std::nullopt;
-  }
+  auto e = nextRecorded(events_, k_, recorded_origin_, step_, pacer_);
+  if (!e) finish();
   return e;
 }
 

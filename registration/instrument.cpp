@@ -409,10 +409,10 @@ InstrumentRecord backProjectTip(const TipDetection& tip, const CarmView& view, c
   }
   std::vector<Candidate> reachable = held;
   if (has_prior) {
-    // The tip moves along its vessel: the places within max_step_mm of the last one
-    // along the tree (from the model's segment nearest to it) are where it can be now.
-    // Where the last tip was on the tree: every segment passing within 0.5 mm of it (at
-    // a bifurcation, each branch), from where the way along the tree is measured.
+    // The tip moves along its vessel: the places within max_step_mm per frame of the
+    // last one along the tree are where it can be now. The last tip lies on every
+    // segment passing within 0.5 mm of it (at a bifurcation, each branch); the way
+    // along the tree is measured from all of them.
     std::vector<std::pair<size_t, double>> last;  // segment, w
     std::vector<double> last_distance(model.segments.size());
     double nearest = std::numeric_limits<double>::infinity();
@@ -449,8 +449,8 @@ InstrumentRecord backProjectTip(const TipDetection& tip, const CarmView& view, c
     }
   }
   // Of several vessels along the ray, one whose centreline the ray meets (the tip is
-  // in its lumen, well inside) while every other only grazes its wall holds the tip.
-  std::sort(reachable.begin(), reachable.end(), [](const Candidate& x, const Candidate& y) { return x.score < y.score; });
+  // in its lumen, well inside) while every other only grazes its wall holds the tip
+  // (`held`, and so `reachable`, keep the candidates' order: best score first).
   if (reachable.size() > 1 && !(reachable[0].score <= kCentralScore && reachable[1].score >= kGrazingScore)) {
     rec.reason = "ambiguous: vessels at several depths hold the tip";
     return rec;
